@@ -1,0 +1,57 @@
+"""The ``easyrig`` command line (DESIGN.md, "Command line").
+
+Bad input prints one line naming the file and the problem and exits with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from app.commands import COMMANDS
+from rigging.errors import EasyrigError
+
+#: Exit status for bad input (DESIGN.md).
+EXIT_BAD_INPUT = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="easyrig",
+        description="Rig a face mesh automatically and animate it from markers on video.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log details to stderr")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"app.commands.{name}")
+        except ImportError as exc:  # a subcommand whose pieces are missing is not listed
+            logging.getLogger(__name__).debug("subcommand %s unavailable: %s", name, exc)
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
+    if args.command is None:
+        if "app" in parser._subparsers._group_actions[0].choices:  # noqa: SLF001 - argparse has no public accessor
+            args = parser.parse_args(["app", *([] if argv is None else argv)])
+        else:
+            parser.print_help()
+            return 0
+    try:
+        return int(args.func(args) or 0)
+    except EasyrigError as exc:
+        print(f"easyrig {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"easyrig {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
