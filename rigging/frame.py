@@ -1,0 +1,284 @@
+"""The common frame: a similarity that maps the target into the reference's frame, found without
+landmarks.
+
+The first trial (DESIGN.md) showed the pipeline lives or dies on the frame: bounding boxes frame a
+head with a neck differently from a face-only mesh. Here the frame comes from the face itself:
+
+1. :func:`locate_face` - masked normalised cross-correlation of the reference's frontal face depth
+   (a template) against a depth image of the whole target, over scales: finds where the face is and
+   how large it is, whatever else the mesh holds (neck, shoulders, the back of the head) and in any
+   units.
+2. :func:`refine_similarity` - trimmed similarity ICP of the reference face onto the target surface:
+   fixes scale and position and recovers a rotation up to about 20 degrees off frontal.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.signal import fftconvolve
+from scipy.spatial import cKDTree
+
+from rigging.depth import DepthFn, DepthImage, render_depth
+from rigging.rbf import Similarity, fit_similarity
+
+#: Pixels across the target's largest XY extent in the face search image: enough to resolve a face
+#: that fills a sixth of the image (a bust with shoulders) at 25 px per IOD.
+SEARCH_PIXELS = 96
+
+#: Candidate IOD sizes in search-image pixels (log-spaced), from a bust to a tightly cropped face.
+SEARCH_IOD_PX = np.geomspace(8.0, 68.0, 13)
+
+#: Minimum share of the template's pixels that must see the target for a match to count.
+MIN_OVERLAP = 0.6
+
+
+@dataclass
+class FaceTemplate:
+    """The reference face as a template for :func:`locate_face` (cached per reference)."""
+
+    depth: np.ndarray      # (h, w) float64, NaN outside the face
+    mask: np.ndarray       # (h, w) bool
+    center_xy: np.ndarray  # (2,) reference XY of the template centre
+    iod_px: float          # IOD in template pixels
+    iod: float             # reference IOD
+    px: float              # template pixel size (reference units)
+
+
+def face_box(fp: np.ndarray, iod: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """XY bounds of the face around FPs (30, 3): brows to chin, cheek to cheek, plus a margin."""
+    lo = fp[:, :2].min(0)
+    hi = fp[:, :2].max(0)
+    return ((lo[0] - 0.25 * iod, hi[0] + 0.25 * iod), (lo[1] - 0.15 * iod, hi[1] + 0.45 * iod))
+
+
+def make_template(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, *,
+                  iod_px: float = 48.0, depth_fn: DepthFn | None = None) -> FaceTemplate:
+    (x0, x1), (y0, y1) = face_box(fp, iod)
+    px = iod / iod_px
+    w = int(round((x1 - x0) / px))
+    h = int(round((y1 - y0) / px))
+    img = render_depth(vertices, faces, ((x0, x0 + w * px), (y1 - h * px, y1)), (h, w), depth_fn=depth_fn)
+    return FaceTemplate(depth=img.depth, mask=img.mask, center_xy=np.array([x0 + w * px / 2, y1 - h * px / 2]),
+                        iod_px=iod_px, iod=iod, px=px)
+
+
+class _MaskedNCC:
+    """Masked normalised cross-correlation (Padfield 2012) of one image against many templates.
+
+    The image's transforms are computed once; each template costs a few FFTs. ``scores`` gives,
+    for every placement of the template's centre on the image, the NCC over the pixels both masks
+    keep, and how many those are.
+    """
+
+    def __init__(self, channels: list[np.ndarray], mask: np.ndarray, max_template: tuple[int, int]) -> None:
+        from scipy import fft
+
+        self.fft = fft
+        h, w = mask.shape
+        self.shape = (fft.next_fast_len(h + max_template[0]), fft.next_fast_len(w + max_template[1]))
+        m = mask.astype(np.float64)
+        self.h, self.w = h, w
+        self.f_m = fft.rfft2(m, self.shape)
+        self.f_i = [fft.rfft2(np.where(mask, c, 0.0), self.shape) for c in channels]
+        self.f_ii = [fft.rfft2(np.where(mask, c * c, 0.0), self.shape) for c in channels]
+
+    def scores(self, templates: list[np.ndarray], tmask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fft = self.fft
+        th, tw = tmask.shape
+        flip = (slice(None, None, -1), slice(None, None, -1))
+        tm = tmask.astype(np.float64)[flip]
+        f_tm = fft.rfft2(tm, self.shape)
+
+        def back(f):
+            full = fft.irfft2(f, self.shape)
+            r0, c0 = th // 2, tw // 2
+            return full[r0:r0 + self.h, c0:c0 + self.w]
+
+        n = back(self.f_m * f_tm)
+        n_safe = np.maximum(n, 1.0)
+        total = np.zeros_like(n)
+        for t, f_i, f_ii in zip(templates, self.f_i, self.f_ii):
+            tt = np.where(tmask, t, 0.0)[flip]
+            f_t = fft.rfft2(tt, self.shape)
+            f_tt = fft.rfft2(tt * tt, self.shape)
+            si = back(f_i * f_tm)
+            sii = back(f_ii * f_tm)
+            st = back(self.f_m * f_t)
+            stt = back(self.f_m * f_tt)
+            sit = back(f_i * f_t)
+            num = sit - si * st / n_safe
+            var_i = np.maximum(sii - si * si / n_safe, 0.0)
+            var_t = np.maximum(stt - st * st / n_safe, 0.0)
+            total += num / np.sqrt(var_i * var_t + 1e-30)
+        return total / len(templates), n
+
+
+def _gradients(depth: np.ndarray, mask: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """Depth gradients (pixel units) and the mask of pixels where both are trustworthy: inside the
+    surface, away from the silhouette, and not steeper than :data:`MAX_SLOPE`."""
+    d = np.where(mask, depth, 0.0)
+    gy, gx = np.gradient(d)
+    inner = ndimage.binary_erosion(mask, iterations=1)
+    ok = inner & (np.abs(gx) < MAX_SLOPE) & (np.abs(gy) < MAX_SLOPE)
+    return [gx, gy], ok
+
+
+#: Slope (depth per pixel) above which a pixel is a silhouette or a fold, not face shape.
+MAX_SLOPE = 3.0
+
+
+@dataclass
+class FaceLocation:
+    similarity: Similarity  # target -> reference frame (no rotation)
+    score: float
+    iod_target: float       # estimated IOD in target units
+    candidates: list = None  # the best few (score, Similarity), best first
+
+
+def locate_face(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray, *,
+                depth_fn: DepthFn | None = None) -> FaceLocation:
+    """Find the face in the target by masked NCC of the reference face template over scales.
+
+    The match runs on depth gradients: NCC removes each channel's mean, so a face turned up to
+    about 20 degrees (a constant extra slope) still matches its frontal template.
+    """
+    from skimage.transform import resize
+
+    v = np.asarray(vertices, dtype=np.float64)
+    lo = v[:, :2].min(0)
+    hi = v[:, :2].max(0)
+    ext = float((hi - lo).max()) * 1.04
+    c = (lo + hi) / 2
+    bounds = ((c[0] - ext / 2, c[0] + ext / 2), (c[1] - ext / 2, c[1] + ext / 2))
+    img = render_depth(v, faces, bounds, (SEARCH_PIXELS, SEARCH_PIXELS), depth_fn=depth_fn)
+    pt = ext / SEARCH_PIXELS
+    chans, imask = _gradients(img.depth / pt, img.mask)
+    kmax = SEARCH_IOD_PX.max() / template.iod_px
+    tmax = (int(template.depth.shape[0] * kmax) + 2, int(template.depth.shape[1] * kmax) + 2)
+    ncc_engine = _MaskedNCC(chans, imask, tmax)
+    tdepth = np.where(template.mask, template.depth, 0.0)
+    found = []
+    for k in SEARCH_IOD_PX:
+        f = k / template.iod_px
+        shape = (max(3, int(round(template.depth.shape[0] * f))), max(3, int(round(template.depth.shape[1] * f))))
+        tm = resize(template.mask.astype(np.float64), shape, order=1, anti_aliasing=False) > 0.99
+        td = resize(tdepth, shape, order=1, anti_aliasing=f < 1) / (template.px / f)
+        tch, tok = _gradients(td, tm)
+        ncc, n = ncc_engine.scores(tch, tok)
+        ok = n >= MIN_OVERLAP * tok.sum()
+        if not ok.any():
+            continue
+        ncc = np.where(ok, ncc, -np.inf)
+        idx = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
+        found.append((float(ncc[idx]), (k, idx, shape)))
+    if not found:
+        raise ValueError("no placement of the face template overlaps the mesh")
+    found.sort(key=lambda c: -c[0])
+    cands = [(sc, _placement(template, img, pt, *arg)) for sc, arg in found[:CANDIDATES]]
+    return FaceLocation(cands[0][1], cands[0][0], template.iod / cands[0][1].scale, cands)
+
+
+#: Template placements handed on to the ICP, which picks the one that fits the surface best (NCC
+#: alone favours small templates, which match by chance more easily).
+CANDIDATES = 3
+
+
+def _placement(template, img, pt, k, ij, shape) -> Similarity:
+    i, j = ij
+    # The template's centre pixel ((h // 2, w // 2) after the flip) sits at (i, j).
+    ci = i + (shape[0] - 1) / 2 - (shape[0] // 2)
+    cj = j + (shape[1] - 1) / 2 - (shape[1] // 2)
+    center = img.pixels_to_xy(np.array([[ci, cj]]))[0]
+    iod_t = k * pt
+    s = template.iod / iod_t
+    # z: match the template's median depth to the target's under it.
+    tz = np.nanmedian(template.depth)
+    hh, ww = shape
+    r0 = max(0, int(round(ci - hh / 2)))
+    c0 = max(0, int(round(cj - ww / 2)))
+    patch = img.depth[r0:r0 + hh, c0:c0 + ww]
+    z = np.nanmedian(patch) if np.isfinite(patch).any() else np.nanmedian(img.depth)
+    t = np.array([template.center_xy[0] - s * center[0], template.center_xy[1] - s * center[1], tz - s * z])
+    return Similarity(s, np.eye(3), t)
+
+
+def refine_similarity(ref_points: np.ndarray, target_points: np.ndarray, init: Similarity, *,
+                      iterations: int = 20, keep: float = 0.8, with_rotation: bool = True,
+                      tree: cKDTree | None = None) -> tuple[Similarity, float]:
+    """Trimmed similarity ICP: reference face points onto the target point set.
+
+    Parameters
+    ----------
+    ref_points : (k, 3) float64
+        Reference face samples, in the reference frame.
+    target_points : (n, 3) float64
+        Target surface samples, in the target's own frame.
+    init : Similarity
+        Target -> reference frame, from :func:`locate_face`.
+
+    Returns
+    -------
+    (Similarity target -> reference, mean trimmed residual in reference units)
+    """
+    tree = tree or cKDTree(target_points)
+    sim = init  # target -> ref
+    res = np.inf
+    for it in range(iterations):
+        inv = sim.inverse()
+        p = inv(ref_points)  # reference samples in the target frame
+        d, idx = tree.query(p)
+        q = target_points[idx]
+        thr = np.quantile(d, keep)
+        m = d <= thr
+        # Fit ref = S(target) on the kept pairs.
+        new = fit_similarity(q[m], ref_points[m])
+        if not with_rotation:
+            new = Similarity(new.scale, np.eye(3), ref_points[m].mean(0) - new.scale * q[m].mean(0))
+        res = float(np.mean(d[m]) * sim.scale)
+        delta = np.abs(new.scale / sim.scale - 1) + np.linalg.norm(new.rotation - sim.rotation)
+        sim = new
+        if delta < 1e-5 and it > 3:
+            break
+    return sim, res
+
+
+def rotation_angle_deg(r: np.ndarray) -> float:
+    """Angle of rotation matrix ``r`` in degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0))))
+
+
+def frontal_view_bounds(fp: np.ndarray, iod: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Square XY bounds of the registration depth images in the reference frame: the face and a
+    margin of about half an IOD (forehead, cheeks, chin)."""
+    (x0, x1), (y0, y1) = face_box(fp, iod)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    half = max(x1 - x0, y1 - y0) / 2 + 0.3 * iod
+    return ((cx - half, cx + half), (cy - half, cy + half))
+
+
+__all__ = ["FaceTemplate", "make_template", "locate_face", "refine_similarity", "face_box",
+           "frontal_view_bounds", "DepthImage", "ndimage"]
+
+
+def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
+                       *, depth_fn: DepthFn | None = None, with_rotation: bool = True,
+                       target_points: np.ndarray | None = None) -> tuple[Similarity, dict]:
+    """The similarity target -> reference frame: face location by NCC, then trimmed ICP from each
+    candidate placement; the candidate whose ICP fits best (residual over the reference IOD) wins.
+
+    Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg``.
+    """
+    loc = locate_face(template, vertices, faces, depth_fn=depth_fn)
+    pts = vertices if target_points is None else target_points
+    tree = cKDTree(pts)
+    rng = np.random.default_rng(0)
+    sub = ref_points[rng.choice(len(ref_points), size=min(600, len(ref_points)), replace=False)]
+    best = None
+    for score, init in loc.candidates:
+        sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree)
+        if best is None or res < best[1]:
+            best = (sim, res, score)
+    sim, res = refine_similarity(ref_points, pts, best[0], iterations=15, with_rotation=with_rotation, tree=tree)
+    return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation)}

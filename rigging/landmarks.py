@@ -1,0 +1,147 @@
+"""The coarse-to-fine sequence of watershed segmentations/registrations (paper section 5.1).
+
+Both depth images are in the same frame (:mod:`rigging.frame`), so the sequence starts from the
+identity, an alignment that needs no landmarks. Each step filters both images by its descriptor,
+segments them by watershed, matches regions by the mutual criterion, adds the matched seeds as
+landmark pairs and refits the warp (robustly, :func:`rigging.rbf.fit_robust_warp`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rigging.depth import DepthImage
+from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep, apply_descriptor
+from rigging.rbf import Warp, fit_robust_warp
+from rigging.watershed import Segmentation, match_regions, watershed_seeds
+
+
+@dataclass
+class StepRecord:
+    """What one step saw and did (for the debug figures)."""
+
+    step: DescriptorStep
+    src_image: np.ndarray
+    tar_image: np.ndarray
+    src_seg: Segmentation
+    tar_seg: Segmentation
+    src_idx: np.ndarray
+    tar_idx: np.ndarray
+    added: int
+
+
+@dataclass
+class Landmarks:
+    """Landmark pairs found by the sequence.
+
+    Attributes
+    ----------
+    src_px, tar_px : (k, 2) float64
+        Pixel (row, column) of each pair on the source / target depth image.
+    src, tar : (k, 3) float64
+        The pairs lifted to the surfaces (the common frame).
+    inliers : (k,) bool
+        Pairs kept by the robust warp fit.
+    steps : list of StepRecord
+    """
+
+    src_px: np.ndarray
+    tar_px: np.ndarray
+    src: np.ndarray
+    tar: np.ndarray
+    inliers: np.ndarray
+    steps: list[StepRecord] = field(default_factory=list)
+
+
+def _fit_pixel_warps(src_px: np.ndarray, tar_px: np.ndarray, *, smoothing: float, robust: bool,
+                     ) -> tuple[Callable, Callable, np.ndarray]:
+    if len(src_px) == 0:
+        ident = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731 - tiny identity
+        return ident, ident, np.zeros(0, bool)
+    if robust:
+        fwd, inl = fit_robust_warp(src_px, tar_px, smoothing=smoothing)
+        inv, inl2 = fit_robust_warp(tar_px, src_px, smoothing=smoothing)
+        return fwd, inv, inl & inl2
+    # The paper taken literally: an interpolating thin-plate spline after every step (a
+    # translation while fewer than three pairs exist).
+    from rigging.rbf import RBFWarp, Similarity
+
+    if len(src_px) < 3:
+        sh = (tar_px - src_px).mean(0)
+        return (lambda x: x + sh), (lambda x: x - sh), np.ones(len(src_px), bool)
+    f = RBFWarp(src_px, tar_px, kernel="tps", smoothing=smoothing)
+    g = RBFWarp(tar_px, src_px, kernel="tps", smoothing=smoothing)
+    del Similarity
+    return f, g, np.ones(len(src_px), bool)
+
+
+def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
+                   sequence: Sequence[DescriptorStep] = DEFAULT_SEQUENCE,
+                   src_cache: dict | None = None, robust: bool = True, smoothing: float = 0.02,
+                   keep_records: bool = False, cancel: Callable[[], bool] | None = None,
+                   on_step: Callable[[int, int], None] | None = None) -> Landmarks:
+    """Run the descriptor sequence on two depth images in the same frame.
+
+    Parameters
+    ----------
+    src, tar : DepthImage
+        Reference (source) and target depth images, same bounds and size.
+    pixels_per_iod : float
+        The reference IOD in pixels (descriptor radii are fractions of it).
+    src_cache : dict, optional
+        Filtered source images and segmentations by step, reused across targets.
+    robust : bool
+        Robust warp fits (similarity while few pairs, smoothed TPS, outlier rejection) or the
+        paper's interpolating TPS.
+    """
+    sfill = src.filled_depth()
+    tfill = tar.filled_depth()
+    src_px = np.zeros((0, 2))
+    tar_px = np.zeros((0, 2))
+    fwd, inv, inl = _fit_pixel_warps(src_px, tar_px, smoothing=smoothing, robust=robust)
+    records: list[StepRecord] = []
+    dedupe = 0.04 * pixels_per_iod
+    for k, step in enumerate(sequence):
+        if cancel is not None and cancel():
+            from rigging.pipeline import Cancelled
+
+            raise Cancelled("rigging cancelled")
+        key = (step, src.shape)
+        if src_cache is not None and key in src_cache:
+            simg, sseg = src_cache[key]
+        else:
+            simg = apply_descriptor(step, sfill, pixels_per_iod)
+            sseg = watershed_seeds(simg, src.mask, seeds=step.seeds,
+                                   min_distance_px=int(step.min_separation * pixels_per_iod),
+                                   border_px=int(0.08 * pixels_per_iod))
+            if src_cache is not None:
+                src_cache[key] = (simg, sseg)
+        timg = apply_descriptor(step, tfill, pixels_per_iod)
+        tseg = watershed_seeds(timg, tar.mask, seeds=step.seeds,
+                               min_distance_px=int(step.min_separation * pixels_per_iod),
+                               border_px=int(0.08 * pixels_per_iod))
+        si, tj = match_regions(sseg, tseg, fwd, inv)
+        ps = sseg.seeds[si].astype(np.float64)
+        pt = tseg.seeds[tj].astype(np.float64)
+        added = 0
+        if len(ps):
+            if len(src_px):
+                d, _ = cKDTree(src_px).query(ps)
+                new = d > dedupe
+                ps, pt = ps[new], pt[new]
+            added = len(ps)
+            src_px = np.vstack([src_px, ps])
+            tar_px = np.vstack([tar_px, pt])
+            fwd, inv, inl = _fit_pixel_warps(src_px, tar_px, smoothing=smoothing, robust=robust)
+        if keep_records:
+            records.append(StepRecord(step, simg, timg, sseg, tseg, si, tj, added))
+        if on_step is not None:
+            on_step(k + 1, len(sequence))
+    return Landmarks(src_px=src_px, tar_px=tar_px, src=src.lift(src_px), tar=tar.lift(tar_px),
+                     inliers=inl if len(inl) == len(src_px) else np.ones(len(src_px), bool), steps=records)
+
+
+__all__ = ["Landmarks", "StepRecord", "find_landmarks", "Warp"]

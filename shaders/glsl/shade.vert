@@ -1,0 +1,24 @@
+#version 430
+// Shared vertex stage of the surface programs (skin shading, heatmap, depth view):
+// skinned positions and normals come from the skinning and normals passes.
+uniform mat4 view;
+uniform mat4 projection;
+
+in vec3 in_position;
+in vec3 in_normal;
+in vec2 in_uv;
+in float in_heat;
+
+out vec3 v_view_position;
+out vec3 v_view_normal;
+out vec2 v_uv;
+out float v_heat;
+
+void main() {
+    vec4 p = view * vec4(in_position, 1.0);
+    v_view_position = p.xyz;
+    v_view_normal = mat3(view) * in_normal;
+    v_uv = in_uv;
+    v_heat = in_heat;
+    gl_Position = projection * p;
+}

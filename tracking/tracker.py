@@ -1,0 +1,407 @@
+"""The face tracker: markers in, FP offsets and head motion out, one frame at a time.
+
+``FaceTracker.process(image, t)`` is the whole per-frame path the app calls live and
+``easyrig track`` calls on a file (paper section 7, step 8 of DESIGN.md's pipeline):
+
+1. the first frame (or the next one after :meth:`FaceTracker.capture_neutral`) is the neutral:
+   markers are detected, assigned to FPs (or by an override), and define the performer's face;
+2. later frames: pyramidal Lucas-Kanade with a forward-backward check moves each marker, and the
+   dot's own sub-pixel centroid (:func:`tracking.markers.refine_markers`) corrects it, so the
+   track does not drift; a marker whose dot is gone (occluded, out of frame) is flagged lost;
+3. head pose from the stable markers (:mod:`tracking.headpose`);
+4. lost markers are searched for near where the head pose and their last expression put them;
+5. displacements, head removed, in IODs, become FP offsets on the target (:mod:`tracking.retarget`),
+   smoothed by a One Euro filter (:mod:`tracking.filters`).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from rigging.rig import FP_NAMES, fp_index
+from tracking.filters import OneEuroFilter, OneEuroParams
+from tracking.headpose import STABLE_FPS, HeadPose, fit_head_pose, remove_head_motion
+from tracking.layout import GenericTarget, Target, validate_target
+from tracking.lk import LKParams, PyramidalLK
+from tracking.markers import (
+    Assignment,
+    Detections,
+    assign_markers,
+    assignment_from_positions,
+    detect_markers,
+    frontal_layout,
+    marker_channel,
+    refine_markers,
+)
+from tracking.retarget import Retargeter
+
+#: Assumed camera distance, in IODs, to turn a change of face size into motion in depth: a webcam
+#: at 60 cm from a face with a 9 cm IOD.
+CAMERA_DISTANCE_IOD = 7.0
+
+#: Weight of an unstable marker in the head-pose fit when fewer than 4 stable ones are seen: enough
+#: to fix the pose, small enough that expression bends it little.
+UNSTABLE_POSE_WEIGHT = 0.25
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of :class:`FaceTracker` (all keyword, all with working defaults).
+
+    Attributes
+    ----------
+    lk : LKParams
+        Lucas-Kanade window, pyramid depth, forward-backward threshold.
+    polarity, color
+        Marker look: dark or bright dots, or dots of a BGR colour (see :func:`marker_channel`).
+    max_marker_radius_px : float or None
+        Largest dot radius to detect (None: image height / 40).
+    min_contrast : float
+        Least darkness of a dot below the skin, grey levels.
+    assignment : mapping FP name -> (x, y) or None
+        Override of automatic assignment: marker positions on the neutral frame, pixels.
+    stable_fps : tuple of str
+        FPs whose markers define head motion.
+    smoothing : OneEuroParams or None
+        One Euro filter on FP offsets and head pose; None for raw output.
+    unmarked : "rbf" or "still"
+        How FPs without a marker move.
+    min_contrast_ratio : float
+        A tracked dot fainter than this share of its neutral contrast is lost (an occluder on it).
+    area_ratio : (float, float)
+        Allowed size of a tracked dot relative to its neutral size.
+    max_snap_px : float
+        Largest correction of the LK position by the dot's centroid; more means LK slid off the dot.
+    search_radius_iod : float
+        How far from its prediction a lost marker is looked for, in IODs.
+    """
+
+    lk: LKParams = LKParams()
+    polarity: str = "dark"
+    color: tuple[int, int, int] | None = None
+    max_marker_radius_px: float | None = None
+    min_contrast: float = 20.0
+    assignment: dict[str, np.ndarray] | None = None
+    stable_fps: tuple[str, ...] = STABLE_FPS
+    smoothing: OneEuroParams | None = OneEuroParams(min_cutoff=3.0, beta=2.0, d_cutoff=1.0)
+    unmarked: str = "rbf"
+    min_contrast_ratio: float = 0.45
+    area_ratio: tuple[float, float] = (0.35, 2.5)
+    max_snap_px: float = 2.0
+    search_radius_iod: float = 0.15
+
+
+@dataclass
+class FrameResult:
+    """What :meth:`FaceTracker.process` gives for one frame.
+
+    Attributes
+    ----------
+    t : float
+        Timestamp, seconds.
+    status : str
+        "searching" (no neutral yet: too few markers), "neutral" (this frame set the neutral),
+        or "tracking".
+    markers : (30, 2) float64
+        Marker position of each FP in pixels; NaN where the FP has no marker or it is lost.
+    marked : (30,) bool
+        FPs that have a marker.
+    found : (30,) bool
+        FPs whose marker was found in this frame.
+    fp_offsets : (30, 3) float64
+        FP offsets in the target's units, in the head's frame (apply before head motion).
+    head_rotation : (3, 3) float64
+        Head rotation since the neutral (root joint).
+    head_translation : (3,) float64
+        Root joint translation, target units: posed = head_rotation @ rest + head_translation.
+    latency_s : float
+        Time :meth:`FaceTracker.process` took.
+    """
+
+    t: float
+    status: str
+    markers: np.ndarray
+    marked: np.ndarray
+    found: np.ndarray
+    fp_offsets: np.ndarray
+    head_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    head_translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    latency_s: float = 0.0
+
+
+@dataclass
+class _Performer:
+    """The neutral face: one row per tracked marker."""
+
+    marker_fp: np.ndarray  # (m,) int64
+    radius: np.ndarray  # (m,) px
+    contrast: np.ndarray  # (m,) grey levels
+    area: np.ndarray  # (m,) px
+    origin_px: np.ndarray  # (2,)
+    iod_px: float
+    model: np.ndarray  # (m, 3) face units
+    stable: np.ndarray  # (m,) bool
+    pivot: np.ndarray  # (3,) target units: rig point under the face-units origin
+    min_gap_px: float  # smallest distance between two neutral markers
+    retargeter: Retargeter
+
+
+class FaceTracker:
+    """Track a marked face and retarget it; one instance per video or camera stream.
+
+    Parameters
+    ----------
+    target : object with ``.fp_positions`` (30, 3) and ``.iod``, optional
+        The rig to drive (a :class:`rigging.rig.Rig`); default :class:`tracking.layout.GenericTarget`.
+    config : TrackerConfig
+    """
+
+    def __init__(self, target: Target | None = None, *, config: TrackerConfig = TrackerConfig()) -> None:
+        self.target = target if target is not None else GenericTarget()
+        self.target_fps, self.target_iod = validate_target(self.target)
+        self.config = config
+        self._lk = PyramidalLK(config.lk)
+        self._performer: _Performer | None = None
+        self._want_neutral = True
+        self.assignment: Assignment | None = None
+        self.last_detections: Detections | None = None
+
+    # -- public API --------------------------------------------------------------------------
+    def capture_neutral(self) -> None:
+        """Take the next frame as the neutral face (re-detects and re-assigns the markers)."""
+        self._want_neutral = True
+
+    @property
+    def has_neutral(self) -> bool:
+        return self._performer is not None
+
+    def process(self, image: np.ndarray, t: float) -> FrameResult:
+        """Track one frame: (h, w, 3) uint8 BGR (or (h, w) grey) at time ``t`` seconds."""
+        start = time.perf_counter()
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim not in (2, 3):
+            raise ValueError(f"process expects an (h, w, 3) or (h, w) uint8 image; got {image.dtype} {image.shape}")
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        cfg = self.config
+        channel = gray if cfg.color is None and cfg.polarity == "dark" else marker_channel(image, polarity=cfg.polarity, color=cfg.color)
+        pyr = self._lk.pyramid(gray)
+        if self._want_neutral or self._performer is None:
+            result = self._start(channel, pyr, t)
+        else:
+            result = self._track(channel, pyr, t)
+        result.latency_s = time.perf_counter() - start
+        return result
+
+    # -- neutral -------------------------------------------------------------------------------
+    def _start(self, channel: np.ndarray, pyr: list[np.ndarray], t: float) -> FrameResult:
+        cfg = self.config
+        det = detect_markers(channel, max_radius_px=cfg.max_marker_radius_px, min_contrast=cfg.min_contrast)
+        self.last_detections = det
+        try:
+            if cfg.assignment is not None:
+                gap = _min_gap(det.centers) if len(det) > 1 else 10.0
+                assignment = assignment_from_positions(det.centers, cfg.assignment, self.target_fps, max_distance_px=gap / 2)
+            else:
+                assignment = assign_markers(det.centers, self.target_fps)
+        except ValueError:
+            assignment = None
+        if assignment is None or (assignment.marker_fp >= 0).sum() < 4:
+            self._performer = None
+            return self._empty(t, "searching")
+        keep = assignment.marker_fp >= 0
+        marker_fp = assignment.marker_fp[keep]
+        radius = det.radii[keep]
+        pts = det.centers[keep]
+        # iterate the centroid to its fixed point, so a still marker stays exactly still
+        for _ in range(10):
+            new, contrast, area = refine_markers(channel, pts, radius_px=radius)
+            ok = np.all(np.isfinite(new), axis=1)
+            done = np.array_equal(new[ok], pts[ok])
+            pts = np.where(ok[:, None], new, pts)
+            if done:
+                break
+        if not ok.all():
+            marker_fp, radius, pts, contrast, area = marker_fp[ok], radius[ok], pts[ok], contrast[ok], area[ok]
+        self.assignment = assignment
+        self._performer = self._performer_from(marker_fp, pts, radius, contrast, area, assignment)
+        self._want_neutral = False
+        m = len(marker_fp)
+        self._pos = pts.copy()
+        self._found = np.ones(m, bool)
+        self._disp = np.zeros((m, 2))
+        self._pose = HeadPose()
+        self._prev_pyr = pyr
+        smooth = cfg.smoothing
+        self._offset_filter = OneEuroFilter(smooth) if smooth else None
+        self._pose_filter = OneEuroFilter(smooth) if smooth else None
+        return self._result(t, "neutral", np.zeros((len(FP_NAMES), 3)), self._pose)
+
+    def _performer_from(self, marker_fp, pts, radius, contrast, area, assignment: Assignment) -> _Performer:
+        names = list(FP_NAMES)
+        stable = np.isin(marker_fp, [names.index(n) for n in self.config.stable_fps])
+        ref = stable if stable.sum() >= 2 else np.ones(len(marker_fp), bool)
+        lo, ro = fp_index("eye_outer_l"), fp_index("eye_outer_r")
+        if lo in marker_fp and ro in marker_fp:
+            iod_px = float(np.linalg.norm(pts[list(marker_fp).index(lo)] - pts[list(marker_fp).index(ro)]))
+        else:
+            layout = frontal_layout(self.target_fps)
+            iod_px = assignment.layout_to_image.scale * float(np.linalg.norm(layout[lo] - layout[ro]))
+        origin = pts[ref].mean(0)
+        z_ref = self.target_fps[marker_fp[ref], 2].mean()
+        face = _to_face(pts, origin, iod_px)
+        model = np.column_stack([face, (self.target_fps[marker_fp, 2] - z_ref) / self.target_iod])
+        pivot = self.target_fps[marker_fp[ref]].mean(0)
+        fp_face = _to_face(assignment.layout_to_image.apply(frontal_layout(self.target_fps)), origin, iod_px)
+        fp_face[marker_fp] = face
+        retargeter = Retargeter(marker_fp, face, fp_face, target_iod=self.target_iod, unmarked=self.config.unmarked)
+        return _Performer(
+            marker_fp, radius, contrast, np.maximum(area, 1.0), origin, iod_px, model, stable, pivot,
+            _min_gap(pts) if len(pts) > 1 else iod_px, retargeter,
+        )
+
+    # -- tracking ------------------------------------------------------------------------------
+    def _track(self, channel: np.ndarray, pyr: list[np.ndarray], t: float) -> FrameResult:
+        cfg, perf = self.config, self._performer
+        assert perf is not None
+        found = self._found
+        idx = np.flatnonzero(found)
+        pos = self._pos.copy()
+        new_found = np.zeros_like(found)
+        if len(idx):
+            moved, ok, _ = self._lk.track(self._prev_pyr, pyr, pos[idx])
+            refined, contrast, area = refine_markers(channel, moved, radius_px=perf.radius[idx])
+            snap = np.linalg.norm(refined - moved, axis=1)
+            good = ok & self._dot_ok(idx, contrast, area) & (snap <= cfg.max_snap_px)
+            pos[idx[good]] = refined[good]
+            new_found[idx[good]] = True
+        pose = self._fit_pose(pos, new_found)
+        lost = np.flatnonzero(~new_found)
+        if len(lost):
+            if self._search(channel, pos, new_found, lost, pose) and np.any(perf.stable[lost] & new_found[lost]):
+                pose = self._fit_pose(pos, new_found)
+        face = _to_face(pos, perf.origin_px, perf.iod_px)
+        disp = self._disp.copy()
+        if new_found.any():
+            disp[new_found] = remove_head_motion(pose, perf.model[new_found], face[new_found])
+        self._pos, self._found, self._disp, self._pose, self._prev_pyr = pos, new_found, disp, pose, pyr
+        offsets = perf.retargeter(disp)
+        if self._offset_filter is not None:
+            offsets = self._offset_filter(offsets, t)
+            pose = _smooth_pose(self._pose_filter, pose, t)
+        return self._result(t, "tracking", offsets, pose)
+
+    def _dot_ok(self, idx: np.ndarray, contrast: np.ndarray, area: np.ndarray) -> np.ndarray:
+        perf, cfg = self._performer, self.config
+        lo, hi = cfg.area_ratio
+        rel = area / perf.area[idx]
+        return (contrast >= cfg.min_contrast_ratio * perf.contrast[idx]) & (rel >= lo) & (rel <= hi)
+
+    def _fit_pose(self, pos: np.ndarray, found: np.ndarray) -> HeadPose:
+        perf = self._performer
+        if found.sum() < 4:
+            return self._pose
+        weights = np.where(perf.stable, 1.0, 0.0)
+        if (perf.stable & found).sum() < 4:
+            weights = np.where(perf.stable, 1.0, UNSTABLE_POSE_WEIGHT)
+        weights = weights * found
+        face = _to_face(pos, perf.origin_px, perf.iod_px)
+        model = perf.model + np.column_stack([self._disp, np.zeros(len(self._disp))]) * (~perf.stable)[:, None]
+        return fit_head_pose(model, np.where(found[:, None], face, np.nan), weights=weights, initial=self._pose)
+
+    def _search(self, channel: np.ndarray, pos: np.ndarray, found: np.ndarray, lost: np.ndarray, pose: HeadPose) -> bool:
+        """Look for each lost marker near its prediction; update ``pos`` and ``found`` in place."""
+        perf, cfg = self._performer, self.config
+        model = perf.model[lost] + np.column_stack([self._disp[lost], np.zeros(len(lost))])
+        pred = _from_face(pose.project(model), perf.origin_px, perf.iod_px)
+        h, w = channel.shape
+        reach = int(np.ceil(cfg.search_radius_iod * perf.iod_px * pose.scale))
+        others = pos[found]
+        any_found = False
+        for k, i in enumerate(lost):
+            px, py = pred[k]
+            r = float(perf.radius[i])
+            pad = reach + int(np.ceil(2 * r)) + 3
+            x0, y0 = max(int(px) - pad, 0), max(int(py) - pad, 0)
+            x1, y1 = min(int(px) + pad + 1, w), min(int(py) + pad + 1, h)
+            if x1 - x0 < 8 or y1 - y0 < 8:
+                continue
+            patch = channel[y0:y1, x0:x1]
+            ksize = 2 * int(np.ceil(2 * r)) + 3
+            tophat = cv2.morphologyEx(patch, cv2.MORPH_BLACKHAT, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ksize, ksize)))
+            binary = (tophat >= 0.5 * cfg.min_contrast_ratio * perf.contrast[i]).astype(np.uint8)
+            n, _, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+            if n <= 1:
+                continue
+            cand = cents[1:] + (x0, y0)
+            areas = stats[1:, cv2.CC_STAT_AREA]
+            d = np.linalg.norm(cand - pred[k], axis=1)
+            plausible = (d <= reach) & (areas >= 0.3 * perf.area[i]) & (areas <= 3.0 * np.pi * (2 * r) ** 2)
+            if len(others):
+                near_other = np.min(np.linalg.norm(cand[:, None] - others[None], axis=2), axis=1) < 0.5 * perf.min_gap_px
+                plausible &= ~near_other
+            for j in np.argsort(np.where(plausible, d, np.inf)):
+                if not plausible[j]:
+                    break
+                c, contrast, area = refine_markers(channel, cand[j][None], radius_px=r)
+                if np.all(np.isfinite(c)) and self._dot_ok(np.array([i]), contrast, area)[0]:
+                    pos[i] = c[0]
+                    found[i] = True
+                    any_found = True
+                    others = np.vstack([others, c])
+                    break
+        return any_found
+
+    # -- output --------------------------------------------------------------------------------
+    def _empty(self, t: float, status: str) -> FrameResult:
+        n = len(FP_NAMES)
+        return FrameResult(t, status, np.full((n, 2), np.nan), np.zeros(n, bool), np.zeros(n, bool), np.zeros((n, 3)))
+
+    def _result(self, t: float, status: str, offsets: np.ndarray, pose: HeadPose) -> FrameResult:
+        perf = self._performer
+        n = len(FP_NAMES)
+        markers = np.full((n, 2), np.nan)
+        marked = np.zeros(n, bool)
+        found = np.zeros(n, bool)
+        marked[perf.marker_fp] = True
+        found[perf.marker_fp] = self._found
+        markers[perf.marker_fp[self._found]] = self._pos[self._found]
+        # root joint: rotate about the pivot, move by the face centre's image motion and depth
+        s = pose.scale
+        d = np.zeros(3)
+        d[:2] = pose.translation / s * self.target_iod
+        d[2] = CAMERA_DISTANCE_IOD * self.target_iod * (1.0 - 1.0 / s)
+        translation = perf.pivot - pose.rotation @ perf.pivot + d
+        return FrameResult(t, status, markers, marked, found, offsets, pose.rotation.copy(), translation)
+
+
+def _to_face(px: np.ndarray, origin: np.ndarray, iod_px: float) -> np.ndarray:
+    """Pixels (x right, y down) to face units (x right, y up, IODs from the neutral centre)."""
+    f = (np.asarray(px, dtype=np.float64) - origin) / iod_px
+    f[..., 1] *= -1.0
+    return f
+
+
+def _from_face(face: np.ndarray, origin: np.ndarray, iod_px: float) -> np.ndarray:
+    p = np.array(face, dtype=np.float64)
+    p[..., 1] *= -1.0
+    return p * iod_px + origin
+
+
+def _min_gap(points: np.ndarray) -> float:
+    d = np.linalg.norm(points[:, None] - points[None], axis=2)
+    d[np.diag_indices(len(points))] = np.inf
+    return float(d.min())
+
+
+def _smooth_pose(filt: OneEuroFilter, pose: HeadPose, t: float) -> HeadPose:
+    """The pose through a One Euro filter on (rotation vector, log scale, translation)."""
+    rvec = cv2.Rodrigues(pose.rotation)[0].ravel()
+    v = filt(np.concatenate([rvec, [np.log(pose.scale)], pose.translation]), t)
+    if np.array_equal(v[:3], rvec):
+        rot = pose.rotation
+    else:
+        rot = cv2.Rodrigues(v[:3])[0]
+    return HeadPose(rot, float(np.exp(v[3])), v[4:6])
