@@ -109,7 +109,7 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
             from rigging.pipeline import Cancelled
 
             raise Cancelled("rigging cancelled")
-        key = (step, src.shape)
+        key = (step.name, step.radius, step.seeds, step.min_separation, repr(step.params), src.shape)
         if src_cache is not None and key in src_cache:
             simg, sseg = src_cache[key]
         else:

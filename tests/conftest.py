@@ -36,3 +36,10 @@ def make_small_rig(seed: int = 0, *, subdivisions: int = 2) -> Rig:
 def small_rig() -> Rig:
     """A seeded random :class:`Rig` with 162 vertices (see :func:`make_small_rig`)."""
     return make_small_rig(0)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test in a renderer test file is an OpenGL test (run again under OSMesa by CI)."""
+    for item in items:
+        if item.path.name.startswith(("test_shaders", "test_render")):
+            item.add_marker(pytest.mark.gl)

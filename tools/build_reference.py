@@ -321,12 +321,30 @@ def project_capped_simplex(w: np.ndarray) -> np.ndarray:
     return w
 
 
-def fit_unit_weights(unit_disp: np.ndarray, fp_disp: np.ndarray, faces: np.ndarray, *, smooth: float = 2e-4,
-                     iterations: int = 1500, start: np.ndarray | None = None) -> np.ndarray:
-    """(n, 31) weights minimising sum_u |W D_u - Y_u|^2 + smooth * tr(W^T L W) (FISTA, projected).
+def envelope_prior(verts: np.ndarray, fp_pos: np.ndarray, iod: float) -> np.ndarray:
+    """(n, 30) Gaussian envelopes of radius :data:`ENVELOPE_IOD` x IOD around each FP, rows summing to <= 1."""
+    d = np.linalg.norm(verts[:, None] - fp_pos[None], axis=2)
+    e = np.exp(-((d / (ENVELOPE_IOD * iod)) ** 2))
+    return e / np.maximum(1.0, e.sum(1, keepdims=True))
 
+
+#: Radius of the envelope prior: about 9 mm on the reference, the gap between neighbouring FPs.
+ENVELOPE_IOD = 0.1
+#: Weight of the envelope prior against the data term. The units leave some FPs (the inner eye
+#: corners) and some skin (the forehead, the lateral eye sockets) without motion, so their weights
+#: are free in the data term; the prior gives them the envelope there and barely moves the rest.
+PRIOR_STRENGTH = 1e-3
+
+
+def fit_unit_weights(unit_disp: np.ndarray, fp_disp: np.ndarray, faces: np.ndarray, *, smooth: float = 2e-4,
+                     prior: np.ndarray | None = None, prior_strength: float = PRIOR_STRENGTH,
+                     iterations: int = 1500) -> np.ndarray:
+    """(n, 31) weights minimising sum_u |W D_u - Y_u|^2 + s (smooth tr(W^T L W) + p |W - P|^2).
+
+    Projected FISTA over {W >= 0, rows of W summing to <= 1}; the rest of each row goes to ``head``.
     The data term is the same 30 x 30 Gram matrix for every vertex, so each iteration is two small
-    matrix products and a sparse Laplacian product.
+    matrix products and a sparse Laplacian product. ``s`` is the largest Gram entry, so ``smooth``
+    and ``prior_strength`` are scale-free.
     """
     k, n, _ = unit_disp.shape
     d = fp_disp.transpose(1, 0, 2).reshape(len(FP_NAMES), -1)  # (30, 3k)
@@ -335,11 +353,13 @@ def fit_unit_weights(unit_disp: np.ndarray, fp_disp: np.ndarray, faces: np.ndarr
     b = y @ d.T
     lap = mesh_laplacian(n, faces)
     scale = np.abs(gram).max()
-    lipschitz = np.linalg.eigvalsh(gram).max() + smooth * scale * 2 * np.asarray(lap.diagonal()).max() * 2
-    w = np.zeros((n, len(FP_NAMES))) if start is None else start[:, 1:].copy()
+    if prior is None:
+        prior, prior_strength = np.zeros((n, len(FP_NAMES))), 0.0
+    lipschitz = np.linalg.eigvalsh(gram).max() + scale * (4 * smooth * np.asarray(lap.diagonal()).max() + prior_strength)
+    w = np.zeros((n, len(FP_NAMES)))
     z, t = w.copy(), 1.0
     for _ in range(iterations):
-        grad = z @ gram - b + smooth * scale * (lap @ z)
+        grad = z @ gram - b + scale * (smooth * (lap @ z) + prior_strength * (z - prior))
         w_new = project_capped_simplex(z - grad / lipschitz)
         t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
         z = w_new + ((t - 1) / t_new) * (w_new - w)
@@ -347,11 +367,16 @@ def fit_unit_weights(unit_disp: np.ndarray, fp_disp: np.ndarray, faces: np.ndarr
     return np.hstack([1.0 - w.sum(1, keepdims=True), w])
 
 
+#: Influences below this are dropped (0.1 %: far below what a viewer sees, and they would make
+#: every joint touch half the head).
+MIN_WEIGHT = 1e-3
+
+
 def sparsify(dense: np.ndarray, k: int = MAX_INFLUENCES) -> tuple[np.ndarray, np.ndarray]:
     """Keep each vertex's ``k`` largest influences, renormalised: (joints (n, k), weights (n, k))."""
     order = np.argsort(-dense, axis=1, kind="stable")[:, :k]
     w = np.take_along_axis(dense, order, axis=1)
-    w = np.where(w > 1e-6, w, 0.0)
+    w = np.where(w > MIN_WEIGHT, w, 0.0)
     w /= w.sum(1, keepdims=True)
     joints = np.where(w > 0, order, 0)
     # Unused slots: joint 0, weight 0; sort so used slots come first, largest first.
@@ -380,7 +405,7 @@ def build(*, verbose: bool = True) -> tuple[Rig, dict]:
     candidates = {}
     bone = densify(*sparsify(makehuman_bone_weights(ids, verts, fp_pos)))
     candidates["makehuman_bones"] = bone
-    fitted = densify(*sparsify(fit_unit_weights(unit_disp, fp_disp, faces)))
+    fitted = densify(*sparsify(fit_unit_weights(unit_disp, fp_disp, faces, prior=envelope_prior(verts, fp_pos, iod))))
     candidates["fitted_to_units"] = fitted
     tables = {k: unit_table(v, unit_disp, fp_disp, iod) for k, v in candidates.items()}
     best = min(tables, key=lambda k: np.median(tables[k][:, 0]))

@@ -2,7 +2,8 @@
 
 Each point is tracked from the previous frame to the current one and back again; a point whose
 round trip misses its start by more than ``fb_threshold_px`` is flagged lost (Kalal et al. 2010,
-"Forward-backward error"). Pyramids are built once per frame and reused for both directions.
+"Forward-backward error"). OpenCV's Python binding takes images, not prebuilt pyramids, so each
+call builds its own.
 """
 from __future__ import annotations
 
@@ -36,22 +37,17 @@ class LKParams:
 
 
 class PyramidalLK:
-    """Frame-to-frame tracker: ``pyramid(gray)`` once per frame, then ``track(prev, next, points)``."""
+    """Frame-to-frame tracker: ``track(prev_gray, next_gray, points)``."""
 
     def __init__(self, params: LKParams = LKParams()) -> None:
         self.params = params
         self._win = (params.win_size, params.win_size)
         self._criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, params.iterations, params.epsilon)
 
-    def pyramid(self, gray: np.ndarray) -> list[np.ndarray]:
-        """The image pyramid of an (h, w) uint8 frame, with gradients, for :meth:`track`."""
-        _, pyr = cv2.buildOpticalFlowPyramid(gray, self._win, self.params.max_level, withDerivatives=True)
-        return pyr
-
     def track(
-        self, prev_pyr: list[np.ndarray], next_pyr: list[np.ndarray], points: np.ndarray
+        self, prev_gray: np.ndarray, next_gray: np.ndarray, points: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Track ``points`` (n, 2) float64 from ``prev_pyr`` to ``next_pyr``.
+        """Track ``points`` (n, 2) float64 from ``prev_gray`` to ``next_gray`` ((h, w) uint8).
 
         Returns
         -------
@@ -67,15 +63,15 @@ class PyramidalLK:
             return np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0)
         lvl = self.params.max_level
         fwd, st1, _ = cv2.calcOpticalFlowPyrLK(
-            prev_pyr, next_pyr, pts, None, winSize=self._win, maxLevel=lvl, criteria=self._criteria
+            prev_gray, next_gray, pts, None, winSize=self._win, maxLevel=lvl, criteria=self._criteria
         )
         back, st2, _ = cv2.calcOpticalFlowPyrLK(
-            next_pyr, prev_pyr, fwd, None, winSize=self._win, maxLevel=lvl, criteria=self._criteria
+            next_gray, prev_gray, fwd, None, winSize=self._win, maxLevel=lvl, criteria=self._criteria
         )
         fb = np.linalg.norm(back.reshape(n, 2) - pts.reshape(n, 2), axis=1).astype(np.float64)
         ok = (st1.ravel() == 1) & (st2.ravel() == 1)
         fb[~ok] = np.inf
-        h, w = next_pyr[0].shape[:2]
+        h, w = next_gray.shape[:2]
         new = fwd.reshape(n, 2).astype(np.float64)
         inside = (new[:, 0] >= 0) & (new[:, 1] >= 0) & (new[:, 0] <= w - 1) & (new[:, 1] <= h - 1)
         ok &= inside & (fb <= self.params.fb_threshold_px)

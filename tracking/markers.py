@@ -32,6 +32,11 @@ class MarkerError(EasyrigError):
 CENTROID_THRESHOLD = 0.25
 
 
+#: Detection binarises the top-hat at this share of its 99.7th percentile (the dots' darkness when
+#: dots cover at least 0.3 % of the image, as 20 dots of radius 3 px do at 640 x 480).
+DETECT_LEVEL = 0.5
+
+
 def marker_channel(image: np.ndarray, *, polarity: str = "dark", color: tuple[int, int, int] | None = None) -> np.ndarray:
     """(h, w) uint8 image in which markers are dark on a brighter surround.
 
@@ -111,7 +116,9 @@ def detect_markers(
     k = 2 * int(np.ceil(max_radius_px)) + 3
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     tophat = cv2.morphologyEx(channel, cv2.MORPH_BLACKHAT, kernel)
-    binary = (tophat >= max(min_contrast * 0.5, 1.0)).astype(np.uint8)
+    # half the level of the darkest dots: cuts dots apart from fainter lines (brows, lids) they touch
+    level = max(min_contrast, DETECT_LEVEL * float(np.percentile(tophat, 99.7)))
+    binary = (tophat >= level).astype(np.uint8)
     if mask is not None:
         binary &= np.asarray(mask, dtype=bool).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)

@@ -44,7 +44,7 @@ NOISE_SIGMA = 2.5
 
 #: Share of a frame interval the shutter is open, and sub-frames averaged, for motion blur.
 SHUTTER_FRACTION = 0.5
-BLUR_SUBFRAMES = 5
+BLUR_SUBFRAMES = 5  # odd: the middle one is the frame's own time
 
 
 class FrameRenderer(Protocol):
@@ -111,8 +111,9 @@ _UNIT_GROUPS: tuple[tuple[tuple[str, ...], tuple[float, float, float]], ...] = (
     (("mouth_corner", "lip_upper", "lip_lower"), (0.08, 0.04, -0.01)),  # smile
     (("lip_lower_mid", "lip_lower", "chin", "jaw"), (0.0, -0.14, -0.02)),  # jaw open
     (("lip_upper_mid", "lip_upper", "lip_lower_mid", "lip_lower", "mouth_corner"), (-0.05, 0.0, 0.04)),  # pucker
-    (("cheek", "nostril", "eyelid_lower"), (0.0, 0.04, 0.01)),  # sneer / squint
-    (("eyelid_upper",), (0.0, -0.03, 0.0)),  # lids half down
+    (("cheek", "nostril"), (0.0, 0.04, 0.01)),  # sneer
+    (("eyelid_upper",), (0.0, -0.02, 0.0)),  # lids lowered
+    (("eyelid_lower", "cheek"), (0.0, 0.015, 0.0)),  # squint
 )
 
 
@@ -224,7 +225,8 @@ def make_animation(
 
 
 def _blend_discs(image: np.ndarray, centres: np.ndarray, radius: float, colour: np.ndarray, opacity: np.ndarray) -> None:
-    """Paint anti-aliased discs (exact area coverage, symmetric about each sub-pixel centre)."""
+    """Paint anti-aliased discs: coverage ``clip(radius + 0.5 - distance, 0, 1)``, symmetric about
+    each sub-pixel centre, so a dot's centroid is its centre."""
     h, w = image.shape[:2]
     half = int(np.ceil(radius)) + 2
     offs = np.arange(-half, half + 1)
@@ -232,19 +234,12 @@ def _blend_discs(image: np.ndarray, centres: np.ndarray, radius: float, colour: 
         if a <= 0 or not (np.isfinite(cx) and np.isfinite(cy)):
             continue
         ix, iy = int(round(cx)), int(round(cy))
-        x0, x1 = max(ix - half, 0), min(ix + half + 1, w)
-        y0, y1 = max(iy - half, 0), min(iy + half + 1, h)
-        if x0 >= x1 or y0 >= y1:
+        if ix - half < 0 or iy - half < 0 or ix + half >= w or iy + half >= h:
             continue
-        xs = offs[(offs + ix >= x0) & (offs + ix < x1)] + ix
-        ys = offs[(offs + iy >= y0) & (offs + iy < y1)] + iy
-        # 4 x 4 supersampling of each pixel for an area-accurate edge
-        sub = (np.arange(4) + 0.5) / 4 - 0.5
-        gx = xs[None, :, None, None] + sub[None, None, None, :] - cx
-        gy = ys[:, None, None, None] + sub[None, None, :, None] - cy
-        cover = ((gx**2 + gy**2) <= radius**2).mean(axis=(2, 3)) * a
-        region = image[y0:y1, x0:x1].astype(np.float32)
-        image[y0:y1, x0:x1] = (region * (1 - cover[..., None]) + colour * cover[..., None] + 0.5).astype(np.uint8)
+        dist = np.hypot(offs[None, :] + ix - cx, offs[:, None] + iy - cy)
+        cover = (np.clip(radius + 0.5 - dist, 0.0, 1.0) * a).astype(np.float32)[..., None]
+        sl = (slice(iy - half, iy + half + 1), slice(ix - half, ix + half + 1))
+        image[sl] = (image[sl] * (1 - cover) + colour * cover + 0.5).astype(np.uint8)
 
 
 class DotFaceRenderer:
@@ -261,7 +256,7 @@ class DotFaceRenderer:
     camera_distance_iod : float
         Camera distance from the rig origin, IODs (perspective only).
     dot_radius_iod : float
-        Marker dot radius, IODs (0.025 IOD: about 2 mm on a real face).
+        Marker dot radius, IODs (0.025 IOD: about 2.3 mm on a real face).
     seed : int
         Seeds the background and skin textures.
     """
@@ -274,7 +269,7 @@ class DotFaceRenderer:
         projection: str = "perspective",
         face_height: float = 0.6,
         camera_distance_iod: float = 7.0,
-        dot_radius_iod: float = 0.03,
+        dot_radius_iod: float = 0.025,
         seed: int = 0,
     ) -> None:
         if projection not in ("perspective", "orthographic"):
@@ -296,8 +291,8 @@ class DotFaceRenderer:
         base = np.array(rng.uniform([70, 80, 90], [140, 150, 160]), dtype=np.float32)
         self._background = np.clip(base + 18.0 * tex[..., None], 0, 255).astype(np.uint8)
         skin_noise = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 2.0)
-        self._skin_texture = 3.0 * skin_noise
         self._skin = np.array([150, 175, 215], dtype=np.float32) + rng.uniform(-15, 15, 3).astype(np.float32)
+        self._skin_image = np.clip(self._skin + 3.0 * skin_noise[..., None], 0, 255).astype(np.uint8)
         # face outline: an ellipse in a plane behind the eyes
         a = np.linspace(0, 2 * np.pi, 64, endpoint=False)
         rx = 0.85 * self.iod
@@ -326,11 +321,15 @@ class DotFaceRenderer:
         visible = (self._normals @ R.T)[:, 2] > 0.2
         img = self._background.copy()
         outline = self.project(self._outline @ R.T + T)
-        mask = np.zeros(img.shape[:2], np.uint8)
-        cv2.fillPoly(mask, [np.round(outline * 16).astype(np.int32)], 255, lineType=cv2.LINE_AA, shift=4)
-        m = mask.astype(np.float32)[..., None] / 255.0
-        skin = self._skin + self._skin_texture[..., None]
-        img = (img * (1 - m) + skin * m).astype(np.uint8)
+        x0, y0 = np.maximum(np.floor(outline.min(0)).astype(int) - 2, 0)
+        x1, y1 = np.minimum(np.ceil(outline.max(0)).astype(int) + 3, self.size)
+        if x1 > x0 and y1 > y0:
+            mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            poly = np.round((outline - (x0, y0)) * 16).astype(np.int32)
+            cv2.fillPoly(mask, [poly], 255, lineType=cv2.LINE_AA, shift=4)
+            m = mask.astype(np.float32) / 255.0
+            roi = img[y0:y1, x0:x1]
+            img[y0:y1, x0:x1] = cv2.blendLinear(roi, self._skin_image[y0:y1, x0:x1], 1.0 - m, m)
         self._draw_features(img, markers)
         dark = np.array([40, 35, 30], dtype=np.float32)
         _blend_discs(img, markers, self.dot_radius_px, dark, visible.astype(np.float32))
@@ -339,7 +338,7 @@ class DotFaceRenderer:
     def _draw_features(self, img: np.ndarray, markers: np.ndarray) -> None:
         """Faint eyes, brows and mouth, a few grey levels darker than the skin (not markers)."""
         tone = (self._skin * 0.85).tolist()
-        lw = max(1, int(round(self.dot_radius_px * 0.8)))
+        lw = max(1, int(round(self.dot_radius_px * 0.4)))
 
         def line(names: list[str]) -> None:
             pts = np.round(markers[[fp_index(n) for n in names]] * 16).astype(np.int32)
@@ -486,19 +485,21 @@ class SynthScene:
         return t + np.linspace(-half, half, BLUR_SUBFRAMES)
 
     def _render(self, t: float, offsets, rot, trans, blur: bool):
+        """The frame at ``t`` (the mean of the shutter's sub-frames with blur) and its truth."""
         image, markers, visible = self.render_frame(offsets, rot, trans)
         occluders = self.occluders if "occlusion" in self.config.nuisances else []
         if not blur:
             for occ in occluders:
                 occ.draw(image, t)
             return image, markers, visible
+        times = self._shutter_times(t, blur)
         acc = np.zeros(image.shape, np.float32)
-        for ts in self._shutter_times(t, blur):
-            sub, _, _ = self.render_frame(*self.animation.at(ts))
+        for k, ts in enumerate(times):
+            sub = image if k == len(times) // 2 else self.render_frame(*self.animation.at(ts))[0]
             for occ in occluders:
                 occ.draw(sub, ts)
             acc += sub
-        return (acc / BLUR_SUBFRAMES + 0.5).astype(np.uint8), markers, visible
+        return (acc / len(times) + 0.5).astype(np.uint8), markers, visible
 
 
 def make_scene(

@@ -187,16 +187,15 @@ class FaceTracker:
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         cfg = self.config
         channel = gray if cfg.color is None and cfg.polarity == "dark" else marker_channel(image, polarity=cfg.polarity, color=cfg.color)
-        pyr = self._lk.pyramid(gray)
         if self._want_neutral or self._performer is None:
-            result = self._start(channel, pyr, t)
+            result = self._start(channel, gray, t)
         else:
-            result = self._track(channel, pyr, t)
+            result = self._track(channel, gray, t)
         result.latency_s = time.perf_counter() - start
         return result
 
     # -- neutral -------------------------------------------------------------------------------
-    def _start(self, channel: np.ndarray, pyr: list[np.ndarray], t: float) -> FrameResult:
+    def _start(self, channel: np.ndarray, gray: np.ndarray, t: float) -> FrameResult:
         cfg = self.config
         det = detect_markers(channel, max_radius_px=cfg.max_marker_radius_px, min_contrast=cfg.min_contrast)
         self.last_detections = det
@@ -233,7 +232,7 @@ class FaceTracker:
         self._found = np.ones(m, bool)
         self._disp = np.zeros((m, 2))
         self._pose = HeadPose()
-        self._prev_pyr = pyr
+        self._prev_gray = gray
         smooth = cfg.smoothing
         self._offset_filter = OneEuroFilter(smooth) if smooth else None
         self._pose_filter = OneEuroFilter(smooth) if smooth else None
@@ -263,7 +262,7 @@ class FaceTracker:
         )
 
     # -- tracking ------------------------------------------------------------------------------
-    def _track(self, channel: np.ndarray, pyr: list[np.ndarray], t: float) -> FrameResult:
+    def _track(self, channel: np.ndarray, gray: np.ndarray, t: float) -> FrameResult:
         cfg, perf = self.config, self._performer
         assert perf is not None
         found = self._found
@@ -271,7 +270,7 @@ class FaceTracker:
         pos = self._pos.copy()
         new_found = np.zeros_like(found)
         if len(idx):
-            moved, ok, _ = self._lk.track(self._prev_pyr, pyr, pos[idx])
+            moved, ok, _ = self._lk.track(self._prev_gray, gray, pos[idx])
             refined, contrast, area = refine_markers(channel, moved, radius_px=perf.radius[idx])
             snap = np.linalg.norm(refined - moved, axis=1)
             good = ok & self._dot_ok(idx, contrast, area) & (snap <= cfg.max_snap_px)
@@ -286,7 +285,7 @@ class FaceTracker:
         disp = self._disp.copy()
         if new_found.any():
             disp[new_found] = remove_head_motion(pose, perf.model[new_found], face[new_found])
-        self._pos, self._found, self._disp, self._pose, self._prev_pyr = pos, new_found, disp, pose, pyr
+        self._pos, self._found, self._disp, self._pose, self._prev_gray = pos, new_found, disp, pose, gray
         offsets = perf.retargeter(disp)
         if self._offset_filter is not None:
             offsets = self._offset_filter(offsets, t)

@@ -1,0 +1,121 @@
+"""Dense registration (paper section 6.1): crop the target to the face, warp its vertices into the
+source, and project them onto the source surface.
+
+Projection: the paper's spherical projection about the head centre (each warped vertex is pushed
+along the ray from the centre through it onto the source skin), with the closest point where the ray
+misses; or the closest point on the source surface alone.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rigging.depth import rasterize_depth
+from rigging.geometry import SurfaceLocator
+
+#: Crop radius: target vertices farther than this from every landmark (fraction of the IOD) leave
+#: the face and follow ``head`` (the paper: "the distance between the two eyes is a good value").
+CROP_IOD = 1.0
+
+#: Angular resolution of the spherical projection map (pixels over 180 degrees).
+SPHERE_PIXELS = 512
+
+
+@dataclass
+class DenseMatch:
+    """Per target vertex (cropped ones included, flagged): the source triangle and point.
+
+    Attributes
+    ----------
+    inside : (n,) bool        vertices inside the face crop
+    distance_iod : (n,) float distance to the nearest landmark, fraction of the IOD
+    tri : (n,) int64          source triangle (-1 outside the crop)
+    point : (n, 3) float64    point on the source triangle
+    warped : (n, 3) float64   warped target vertices (source frame)
+    """
+
+    inside: np.ndarray
+    distance_iod: np.ndarray
+    tri: np.ndarray
+    point: np.ndarray
+    warped: np.ndarray
+
+
+def crop_to_face(vertices: np.ndarray, landmarks: np.ndarray, iod: float, *, radius_iod: float = CROP_IOD
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(inside (n,) bool, distance to the nearest landmark over the IOD (n,))."""
+    d, _ = cKDTree(landmarks).query(vertices)
+    d = d / iod
+    return d < radius_iod, d
+
+
+class SphericalProjector:
+    """Spherical projection onto a source mesh about ``center`` (paper 6.1).
+
+    The source is rasterised once in (longitude, latitude) with the radius as depth, which gives the
+    triangle each ray from the centre meets first; the exact hit is then found on that triangle.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, center: np.ndarray, *,
+                 pixels: int = SPHERE_PIXELS) -> None:
+        self.v = np.asarray(vertices, dtype=np.float64)
+        self.f = np.asarray(faces, dtype=np.int64)
+        self.c = np.asarray(center, dtype=np.float64)
+        q = self.v - self.c
+        lon = np.arctan2(q[:, 0], q[:, 2])
+        lat = np.arctan2(q[:, 1], np.hypot(q[:, 0], q[:, 2]))
+        r = np.linalg.norm(q, axis=1)
+        # Front half-space only: triangles across the seam at the back would span the map.
+        span = np.ptp(lon[self.f], axis=1)
+        keep = span < np.pi / 2
+        self.bounds = ((-np.pi, np.pi), (-np.pi / 2, np.pi / 2))
+        self.size = (pixels, 2 * pixels)
+        _, self.tri = rasterize_depth(np.column_stack([lon, lat, -r]), self.f[keep], self.bounds, self.size)
+        kept = np.flatnonzero(keep)
+        self.tri = np.where(self.tri >= 0, kept[np.clip(self.tri, 0, None)], -1)
+        self.locator = SurfaceLocator(self.v, self.f)
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(k, 3) -> (triangle (k,), point (k, 3), hit by the ray (k,) bool)."""
+        p = np.asarray(points, dtype=np.float64)
+        q = p - self.c
+        lon = np.arctan2(q[:, 0], q[:, 2])
+        lat = np.arctan2(q[:, 1], np.hypot(q[:, 0], q[:, 2]))
+        h, w = self.size
+        j = np.clip(((lon + np.pi) / (2 * np.pi) * w - 0.5).round().astype(np.int64), 0, w - 1)
+        i = np.clip(((np.pi / 2 - lat) / np.pi * h - 0.5).round().astype(np.int64), 0, h - 1)
+        tri = self.tri[i, j]
+        hit = tri >= 0
+        point = np.zeros_like(p)
+        if hit.any():
+            t = tri[hit]
+            a, b, c = self.v[self.f[t, 0]], self.v[self.f[t, 1]], self.v[self.f[t, 2]]
+            d = q[hit]
+            n = np.cross(b - a, c - a)
+            den = (n * d).sum(1)
+            s = np.divide(((a - self.c) * n).sum(1), den, out=np.full(len(d), np.nan), where=np.abs(den) > 1e-30)
+            x = self.c + s[:, None] * d
+            good = np.isfinite(s) & (s > 0)
+            # Clip into the triangle (the map's pixel may see a neighbour of the exact triangle).
+            from rigging.geometry import closest_point_on_triangles
+
+            xx = np.where(good[:, None], x, p[hit])
+            cl, _ = closest_point_on_triangles(xx, a, b, c)
+            point[hit] = cl
+            hit_idx = np.flatnonzero(hit)
+            hit[hit_idx[~good]] = False
+        miss = ~hit
+        if miss.any():
+            cl, t, _, _ = self.locator.query(p[miss])
+            point[miss] = cl
+            tri = tri.copy()
+            tri[miss] = t
+        return tri, point, hit
+
+
+def project_closest(locator: SurfaceLocator, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest point on the source: (triangle (k,), point (k, 3))."""
+    cl, tri, _, _ = locator.query(points)
+    return tri, cl

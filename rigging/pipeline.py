@@ -1,0 +1,401 @@
+"""``rig(target)``: rig a face by transfer from the reference rig (paper sections 5-6, and beyond).
+
+Stages (each reported to ``progress(stage, fraction)`` and timed in the report):
+
+``frame``      similarity target -> reference frame without landmarks (:mod:`rigging.frame`)
+``depth``      frontal depth images of both in that frame (:mod:`rigging.depth`)
+``landmarks``  the watershed descriptor sequence (:mod:`rigging.landmarks`)
+``refine``     (full method) non-rigid ICP seeded by the landmarks (:mod:`rigging.refine`)
+``fps``        FP transfer by the final warp, snapped to the target surface (paper 5.2)
+``dense``      crop, warp, project onto the source (paper 6.1, :mod:`rigging.dense`)
+``weights``    IDW, lip conflicts, blend into ``head``, rigid parts (paper 6.2, :mod:`rigging.weights`)
+
+``method='paper'`` runs the paper's steps alone (interpolating thin-plate RBFs, spherical
+projection); ``'full'`` adds the robust warps, the rotation of the frame and the refinement.
+"""
+from __future__ import annotations
+
+import logging
+import time
+import tracemalloc
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from rigging import dense as dense_mod
+from rigging import weights as wmod
+from rigging.depth import DepthFn, render_depth
+from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
+from rigging.errors import EasyrigError
+from rigging.frame import FaceTemplate, align_to_reference, frontal_view_bounds, make_template
+from rigging.geometry import SurfaceLocator, face_areas, surface_samples, vertex_normals
+from rigging.landmarks import find_landmarks
+from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
+from rigging.refine import nonrigid_icp
+from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
+
+log = logging.getLogger(__name__)
+
+#: Registration depth images: 256 x 256 pixels over the face and a margin; the issue's default is
+#: 512, measured no more accurate here (the refinement works on the surfaces) and 4x slower.
+IMAGE_SIZE = (256, 256)
+
+#: A part whose area is at least this share of the largest part's is skin; smaller ones (eyeballs,
+#: teeth, hair cards, scan debris) move rigidly with one joint.
+SKIN_AREA_SHARE = 0.05
+
+#: Reference skin within this distance of an FP (fraction of the IOD) is "the face" for the frame
+#: ICP and the refinement.
+FACE_RADIUS_IOD = 0.75
+
+#: Confidence below this adds a warning to the report.
+LOW_CONFIDENCE = 0.5
+
+METHODS = ("full", "paper")
+
+
+class Cancelled(EasyrigError):
+    """The caller's ``cancel()`` returned True."""
+
+
+@dataclass
+class RigResult:
+    """``rig`` is in the target's frame and units, vertex order as given; ``report`` as DESIGN.md."""
+
+    rig: Rig
+    report: dict[str, Any]
+    debug: dict[str, Any] = field(default_factory=dict)
+
+
+class _RefCache:
+    """Everything about the reference that does not depend on the target (computed once)."""
+
+    def __init__(self, ref: Rig, depth_fn: DepthFn | None, image_size: tuple[int, int]) -> None:
+        self.ref = ref
+        self.iod = ref.iod
+        v, f = ref.vertices, ref.faces
+        self.template: FaceTemplate = make_template(v, f, ref.fp_positions, self.iod, depth_fn=depth_fn)
+        d = np.linalg.norm(v[:, None, :] - ref.fp_positions[None], axis=2).min(1) / self.iod
+        used = np.zeros(len(v), bool)
+        used[f.ravel()] = True
+        self.face_vertices = np.flatnonzero((d < FACE_RADIUS_IOD) & used)
+        self.normals = vertex_normals(v, f)
+        self.bounds = frontal_view_bounds(ref.fp_positions, self.iod)
+        self.image_size = image_size
+        self.depth = render_depth(v, f, self.bounds, image_size, depth_fn=depth_fn)
+        self.pixels_per_iod = self.iod / self.depth.pixel_size
+        self.descriptor_cache: dict = {}
+        self.locator = SurfaceLocator(v, f)
+        self.dense = ref.dense_weights()
+        self._sphere = None
+
+    @property
+    def sphere(self) -> dense_mod.SphericalProjector:
+        if self._sphere is None:
+            self._sphere = dense_mod.SphericalProjector(self.ref.vertices, self.ref.faces, self.ref.head_position)
+        return self._sphere
+
+
+_CACHE: dict[tuple, _RefCache] = {}
+
+
+def _ref_cache(ref: Rig, depth_fn, image_size) -> _RefCache:
+    key = (id(ref), id(depth_fn), tuple(image_size))
+    c = _CACHE.get(key)
+    if c is None or c.ref is not ref:
+        if len(_CACHE) > 4:
+            _CACHE.clear()
+        c = _CACHE[key] = _RefCache(ref, depth_fn, tuple(image_size))
+    return c
+
+
+def default_reference() -> Rig:
+    """The built-in reference rig (:mod:`rigging.reference`); the provisional hm08 head until it exists."""
+    try:
+        from rigging.reference import load_reference
+    except ImportError:
+        from rigging.devref import provisional_reference
+
+        return provisional_reference()
+    return load_reference()
+
+
+def _validate(target) -> tuple[np.ndarray, np.ndarray, str]:
+    v = getattr(target, "vertices", None)
+    f = getattr(target, "faces", None)
+    src = getattr(target, "path", None) or "<mesh>"
+    if v is None or f is None:
+        raise EasyrigError(f"{src}: rig() expects a Mesh with vertices and faces; got {type(target).__name__}")
+    v = np.asarray(v, dtype=np.float64)
+    f = np.asarray(f, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise EasyrigError(f"{src}: expected vertices (n, 3) and triangles (m, 3); got {v.shape} and {f.shape}")
+    if len(f) < 20 or len(v) < 30:
+        raise EasyrigError(f"{src}: {len(f)} triangles is too few for a face; give a mesh of at least a few hundred")
+    if not np.isfinite(v).all():
+        raise EasyrigError(f"{src}: vertex coordinates contain NaN or infinity; clean the mesh")
+    if f.min() < 0 or f.max() >= len(v):
+        raise EasyrigError(f"{src}: face indices out of range [0, {len(v)}); the mesh is corrupt")
+    ext = np.ptp(v[np.unique(f)], axis=0)
+    if np.sort(ext)[1] <= 0:
+        raise EasyrigError(f"{src}: the mesh is flat (extent {ext.tolist()}); a face needs depth")
+    return v, f, src
+
+
+def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(face part label (m,), skin flag per part)."""
+    if hasattr(target, "parts"):
+        labels = np.asarray(target.parts(), dtype=np.int64)
+    else:
+        from rigging.mesh import face_components
+
+        labels = face_components(f, len(v))
+    area = np.bincount(labels, weights=face_areas(v, f), minlength=labels.max() + 1)
+    skin = area >= SKIN_AREA_SHARE * area.max()
+    return labels, skin
+
+
+def rig(target, reference: Rig | None = None, *, method: str = "full",
+        progress: Callable[[str, float], None] | None = None, cancel: Callable[[], bool] | None = None,
+        depth_fn: DepthFn | None = None, debug_dir=None, image_size: tuple[int, int] = IMAGE_SIZE,
+        sequence: Sequence[DescriptorStep] = DEFAULT_SEQUENCE, projection: str | None = None) -> RigResult:
+    """Rig ``target`` by transfer from ``reference`` (default: the built-in rig).
+
+    Parameters
+    ----------
+    target : rigging.mesh.Mesh
+        Any human face mesh: any position, units, up to about 20 degrees off frontal, holes, several
+        parts, face-only or whole head.
+    reference : Rig, optional
+    method : {'full', 'paper'}
+    progress : callable(stage: str, fraction: float), optional
+    cancel : callable() -> bool, optional
+        Polled between stages; True raises :class:`Cancelled`.
+    depth_fn : callable, optional
+        A depth rasteriser with :func:`rigging.depth.rasterize_depth`'s signature (GPU).
+    debug_dir : path, optional
+        Writes the figures of :mod:`rigging.debugviz` there.
+    sequence : list of DescriptorStep
+        The descriptor sequence (paper 5.1.2); add a step to add a descriptor.
+    projection : {'spherical', 'closest'}, optional
+        Dense projection; default spherical for ``paper``, closest for ``full``.
+
+    Returns
+    -------
+    RigResult
+    """
+    if method not in METHODS:
+        raise EasyrigError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
+    paper = method == "paper"
+    projection = projection or ("spherical" if paper else "closest")
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+    stage_t = [time.perf_counter()]
+    weights_of_stage = {"frame": 0.15, "depth": 0.25, "landmarks": 0.45, "refine": 0.65, "fps": 0.7,
+                        "dense": 0.85, "weights": 1.0}
+
+    def done(stage: str) -> None:
+        now = time.perf_counter()
+        timings[stage] = round(now - stage_t[0], 4)
+        stage_t[0] = now
+        if progress is not None:
+            progress(stage, weights_of_stage.get(stage, 1.0))
+        if cancel is not None and cancel():
+            raise Cancelled("rigging cancelled")
+
+    v_in, f_in, src_name = _validate(target)
+    ref = reference or default_reference()
+    rc = _ref_cache(ref, depth_fn, image_size)
+    iod = rc.iod
+    if progress is not None:
+        progress("frame", 0.0)
+
+    # --- frame -------------------------------------------------------------------------------
+    labels, skin_part = _parts(target, v_in, f_in)
+    skin_faces_mask = skin_part[labels]
+    fs = f_in[skin_faces_mask]
+    try:
+        sim, finfo = align_to_reference(ref.vertices[rc.face_vertices], rc.template, v_in, fs, depth_fn=depth_fn,
+                                        with_rotation=not paper)
+    except ValueError as exc:
+        raise EasyrigError(f"{src_name}: could not find a face in the mesh ({exc})") from None
+    if finfo["rotation_deg"] > 25:
+        warnings.append(f"the face was turned {finfo['rotation_deg']:.0f} degrees from +Z; it was rotated to "
+                        "frontal, check the result (easyrig expects the face to look toward +Z)")
+    v = sim(v_in)  # target in the reference frame
+    done("frame")
+
+    # --- depth images -----------------------------------------------------------------------
+    tdepth = render_depth(v, fs, rc.bounds, image_size, depth_fn=depth_fn)
+    if tdepth.mask.mean() < 0.2:
+        warnings.append("the face covers little of the registration image; is this a face?")
+    done("depth")
+
+    # --- landmarks ---------------------------------------------------------------------------
+    lm = find_landmarks(rc.depth, tdepth, pixels_per_iod=rc.pixels_per_iod, sequence=sequence,
+                        src_cache=rc.descriptor_cache, robust=not paper, keep_records=debug_dir is not None,
+                        cancel=cancel)
+    n_land = len(lm.src)
+    done("landmarks")
+
+    # --- warps -------------------------------------------------------------------------------
+    tloc = SurfaceLocator(v, fs)
+    used_s = np.unique(fs)
+    if paper:
+        if n_land >= 4:
+            fwd = RBFWarp(lm.src, lm.tar, kernel="tps", smoothing=1e-3)
+            inv = RBFWarp(lm.tar, lm.src, kernel="tps", smoothing=1e-3)
+        else:
+            fwd = inv = (lambda x: np.asarray(x, dtype=np.float64))
+        resid = float("nan")
+        anchors_s, anchors_t = lm.src, lm.tar
+    else:
+        inl = lm.inliers
+        anchors_s, anchors_t = lm.src[inl], lm.tar[inl]
+        w3, inl3 = fit_robust_warp(anchors_s, anchors_t, smoothing=0.02) if len(anchors_s) else (None, None)
+        if w3 is not None and inl3 is not None:
+            anchors_s, anchors_t = anchors_s[inl3], anchors_t[inl3]
+        # Target face samples for the refinement: skin near the landmark-warped reference face.
+        rp = ref.vertices[rc.face_vertices]
+        rn = rc.normals[rc.face_vertices]
+        approx = w3(rp) if w3 is not None else rp
+        tn_v = vertex_normals(v, fs)
+        if len(used_s) < 4000:
+            tp, tf = surface_samples(v, fs, 6000, seed=0)
+            fn = np.cross(v[fs[:, 1]] - v[fs[:, 0]], v[fs[:, 2]] - v[fs[:, 0]])
+            fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-30
+            tn = fn[tf]
+        else:
+            tp, tn = v[used_s], tn_v[used_s]
+        from scipy.spatial import cKDTree
+
+        dd, _ = cKDTree(approx).query(tp)
+        near = dd < 0.1 * iod
+        tp, tn = tp[near], tn[near]
+        if len(tp) > 6000:
+            pick = np.random.default_rng(0).choice(len(tp), 6000, replace=False)
+            tp, tn = tp[pick], tn[pick]
+        fnorm = np.cross(v[fs[:, 1]] - v[fs[:, 0]], v[fs[:, 2]] - v[fs[:, 0]])
+        fnorm /= np.linalg.norm(fnorm, axis=1, keepdims=True) + 1e-30
+        # tloc indexes fs: normals per triangle of fs
+        if len(anchors_s) < 4:
+            anchors_s, anchors_t = rp[::50], approx[::50]
+        refn = nonrigid_icp(rp, rn, tp, tn, tloc, fnorm, anchors_s, anchors_t, iod)
+        fwd, inv = refn.forward, refn.inverse
+        resid = refn.residual_iod
+        done("refine")
+
+    # --- FPs -----------------------------------------------------------------------------------
+    fp_w = fwd(ref.fp_positions)
+    fp_snap, _, _, snap_d = tloc.query(fp_w)
+    done("fps")
+
+    # --- dense -------------------------------------------------------------------------------
+    skin_v = np.zeros(len(v), bool)
+    skin_v[fs.ravel()] = True
+    crop_pts = np.vstack([anchors_t, fp_snap]) if len(anchors_t) else fp_snap
+    inside, dist_iod = dense_mod.crop_to_face(v, crop_pts, iod)
+    inside &= skin_v
+    idx = np.flatnonzero(inside)
+    warped = np.zeros_like(v)
+    warped[idx] = inv(v[idx])
+    if projection == "spherical":
+        tri, point, _ = rc.sphere.project(warped[idx])
+    else:
+        tri, point = dense_mod.project_closest(rc.locator, warped[idx])
+    done("dense")
+
+    # --- weights -----------------------------------------------------------------------------
+    nj = len(JOINT_NAMES)
+    dense_w = np.zeros((len(v), nj))
+    dense_w[:, 0] = 1.0
+    dense_w[idx] = wmod.idw_weights(ref.vertices, ref.faces, rc.dense, tri, point)
+    dense_w, n_lip = wmod.resolve_lip_conflicts(dense_w, v, fs, fp_snap, idx, iod)
+    dense_w = wmod.blend_to_head(dense_w, dist_iod)
+    rigid_parts = []
+    for p in np.flatnonzero(~skin_part):
+        pv = np.unique(f_in[labels == p])
+        j = wmod.rigid_part_joint(v[pv].mean(0), fp_snap, iod)
+        dense_w[pv] = 0.0
+        dense_w[pv, j] = 1.0
+        rigid_parts.append({"part": int(p), "vertices": int(len(pv)), "joint": JOINT_NAMES[j]})
+    joints, weights = wmod.keep_largest(dense_w)
+    done("weights")
+
+    # --- back to the target's frame ----------------------------------------------------------
+    back = sim.inverse()
+    fp_out = back(fp_snap)
+    head_out = back(ref.head_position[None])[0]
+    _, fp_tri, fp_bary, _ = SurfaceLocator(v_in, fs).query(fp_out)
+    fp_tri = np.flatnonzero(skin_faces_mask)[fp_tri]
+    out = Rig(vertices=v_in, faces=f_in, fp_positions=fp_out, head_position=head_out, joints=joints,
+              weights=weights, fp_triangles=fp_tri, fp_barycentric=fp_bary,
+              extras={"method": method, "generator": "easyrig rig"})
+
+    conf, conf_parts = _confidence(fp_snap, n_land, resid, finfo, iod, paper)
+    if conf < LOW_CONFIDENCE:
+        warnings.append(f"low confidence {conf:.2f} ({', '.join(f'{k} {v:.2f}' for k, v in conf_parts.items())}); "
+                        "check the feature points")
+    timings["total"] = round(time.perf_counter() - t_start, 4)
+    report = {
+        "method": method,
+        "feature_points": {n: fp_out[i].tolist() for i, n in enumerate(FP_NAMES)},
+        "timings_s": timings,
+        "landmarks": int(n_land),
+        "vertices": int(len(v_in)),
+        "triangles": int(len(f_in)),
+        "warnings": warnings,
+        "confidence": round(conf, 3),
+        "confidence_terms": {k: round(float(x), 4) for k, x in conf_parts.items()},
+        "frame": {"scale": float(sim.scale), "rotation_deg": round(finfo["rotation_deg"], 2),
+                  "template_ncc": round(finfo["ncc"], 3), "icp_residual_iod": round(finfo["residual_iod"], 4)},
+        "iod": float(iod / sim.scale),
+        "face_vertices": int(len(idx)),
+        "lip_vertices_swapped": int(n_lip),
+        "rigid_parts": rigid_parts,
+        "projection": projection,
+    }
+    debug = {"sim": sim, "landmarks": lm, "tdepth": tdepth, "warped": warped, "inside": inside, "fwd": fwd,
+             "ref_cache": rc, "fp_ref_frame": fp_snap, "target_ref_frame": v, "skin_faces": fs}
+    if debug_dir is not None:
+        from rigging.debugviz import write_debug_figures
+
+        write_debug_figures(debug_dir, ref, debug, out)
+    return RigResult(out, report, debug)
+
+
+def _confidence(fp: np.ndarray, n_land: int, resid: float, finfo: dict, iod: float, paper: bool
+                ) -> tuple[float, dict[str, float]]:
+    """A 0..1 confidence: enough landmarks, a tight surface fit, a left/right symmetric FP layout."""
+    from rigging.rig import mirror_name
+
+    mirror = np.array([fp_index(mirror_name(n)) for n in FP_NAMES])
+    # Symmetry: reflect about the best plane x = c (the frame is frontal), compare with the mirror FP.
+    c = np.median(fp[:, 0])
+    refl = fp.copy()
+    refl[:, 0] = 2 * c - refl[:, 0]
+    asym = float(np.mean(np.linalg.norm(refl - fp[mirror], axis=1)) / iod)
+    terms = {
+        "landmarks": min(1.0, n_land / 20.0),
+        "symmetry": float(np.clip(1.0 - asym / 0.15, 0.0, 1.0)),
+        "frame_fit": float(np.clip(1.0 - finfo["residual_iod"] / 0.1, 0.0, 1.0)),
+    }
+    if np.isfinite(resid):
+        terms["surface_fit"] = float(np.clip(1.0 - resid / 0.05, 0.0, 1.0))
+    return float(min(terms.values())), terms
+
+
+def peak_memory(fn, *args, **kwargs):
+    """(result, peak bytes allocated by Python/numpy while ``fn`` ran)."""
+    tracemalloc.start()
+    try:
+        res = fn(*args, **kwargs)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return res, peak
+
+
+__all__ = ["rig", "RigResult", "Cancelled", "METHODS", "default_reference", "Similarity"]
