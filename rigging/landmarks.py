@@ -19,6 +19,13 @@ from rigging.rbf import Warp, fit_robust_warp
 from rigging.watershed import Segmentation, match_regions, watershed_seeds
 
 
+#: Robust mode: a matched pair is kept only if the target seed lies within this distance (fraction
+#: of the IOD) of where the current warp sends the source seed. Large regions of the coarse steps
+#: match by the mutual criterion even when their seeds sit on different features (a broad maximum
+#: on the forehead against one on the nose).
+MAX_SHIFT_IOD = 0.12
+
+
 @dataclass
 class StepRecord:
     """What one step saw and did (for the debug figures)."""
@@ -81,7 +88,7 @@ def _fit_pixel_warps(src_px: np.ndarray, tar_px: np.ndarray, *, smoothing: float
 def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
                    sequence: Sequence[DescriptorStep] = DEFAULT_SEQUENCE,
                    src_cache: dict | None = None, robust: bool = True, smoothing: float = 0.02,
-                   keep_records: bool = False, cancel: Callable[[], bool] | None = None,
+                   keep_records: bool = False, max_shift: float = MAX_SHIFT_IOD, cancel: Callable[[], bool] | None = None,
                    on_step: Callable[[int, int], None] | None = None) -> Landmarks:
     """Run the descriptor sequence on two depth images in the same frame.
 
@@ -126,6 +133,11 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
         si, tj = match_regions(sseg, tseg, fwd, inv)
         ps = sseg.seeds[si].astype(np.float64)
         pt = tseg.seeds[tj].astype(np.float64)
+        if robust and len(ps):
+            # The frame is already good to a few percent of the IOD: a pair whose target seed lies
+            # far from where the current warp sends its source seed matched two different features.
+            gate = np.linalg.norm(fwd(ps) - pt, axis=1) <= max_shift * pixels_per_iod
+            ps, pt = ps[gate], pt[gate]
         added = 0
         if len(ps):
             if len(src_px):

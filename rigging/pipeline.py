@@ -49,6 +49,11 @@ SKIN_AREA_SHARE = 0.05
 #: ICP and the refinement.
 FACE_RADIUS_IOD = 0.75
 
+#: Reference and target samples the refinement pairs up each round: enough to cover the face at
+#: about a twentieth of the IOD; the cost of each round grows linearly with them.
+REF_SAMPLES = 1500
+TARGET_SAMPLES = 2500
+
 #: Confidence below this adds a warning to the report.
 LOW_CONFIDENCE = 0.5
 
@@ -80,6 +85,9 @@ class _RefCache:
         used = np.zeros(len(v), bool)
         used[f.ravel()] = True
         self.face_vertices = np.flatnonzero((d < FACE_RADIUS_IOD) & used)
+        rng = np.random.default_rng(0)
+        self.icp_vertices = np.sort(rng.choice(self.face_vertices, min(REF_SAMPLES, len(self.face_vertices)),
+                                               replace=False))
         self.normals = vertex_normals(v, f)
         self.bounds = frontal_view_bounds(ref.fp_positions, self.iod)
         self.image_size = image_size
@@ -258,12 +266,12 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         if w3 is not None and inl3 is not None:
             anchors_s, anchors_t = anchors_s[inl3], anchors_t[inl3]
         # Target face samples for the refinement: skin near the landmark-warped reference face.
-        rp = ref.vertices[rc.face_vertices]
-        rn = rc.normals[rc.face_vertices]
+        rp = ref.vertices[rc.icp_vertices]
+        rn = rc.normals[rc.icp_vertices]
         approx = w3(rp) if w3 is not None else rp
         tn_v = vertex_normals(v, fs)
         if len(used_s) < 4000:
-            tp, tf = surface_samples(v, fs, 6000, seed=0)
+            tp, tf = surface_samples(v, fs, 4 * TARGET_SAMPLES, seed=0)
             fn = np.cross(v[fs[:, 1]] - v[fs[:, 0]], v[fs[:, 2]] - v[fs[:, 0]])
             fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-30
             tn = fn[tf]
@@ -274,8 +282,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         dd, _ = cKDTree(approx).query(tp)
         near = dd < 0.1 * iod
         tp, tn = tp[near], tn[near]
-        if len(tp) > 6000:
-            pick = np.random.default_rng(0).choice(len(tp), 6000, replace=False)
+        if len(tp) > TARGET_SAMPLES:
+            pick = np.random.default_rng(0).choice(len(tp), TARGET_SAMPLES, replace=False)
             tp, tn = tp[pick], tn[pick]
         fnorm = np.cross(v[fs[:, 1]] - v[fs[:, 0]], v[fs[:, 2]] - v[fs[:, 0]])
         fnorm /= np.linalg.norm(fnorm, axis=1, keepdims=True) + 1e-30

@@ -52,7 +52,7 @@ def farthest_point_subset(points: np.ndarray, count: int, *, seed: int = 0) -> n
 
 def nonrigid_icp(ref_pts: np.ndarray, ref_normals: np.ndarray, tar_pts: np.ndarray, tar_normals: np.ndarray,
                  tar_locator: SurfaceLocator, tar_face_normals: np.ndarray, anchors_src: np.ndarray,
-                 anchors_tar: np.ndarray, iod: float, *, sigmas=ROUND_SIGMAS, centers: int = 160,
+                 anchors_tar: np.ndarray, iod: float, *, sigmas=ROUND_SIGMAS, centers: int = 120,
                  smoothing: float = 1e-3, anchor_weight: float = 4.0) -> Refinement:
     """Refine the warp reference -> target.
 

@@ -190,7 +190,8 @@ def _glyph_atlas() -> tuple[np.ndarray, tuple[int, int], dict[str, float]]:
         font = ImageFont.load_default()
     chars = [chr(c) for c in range(32, 127)]
     cell_w = int(math.ceil(max(font.getlength(c) for c in chars))) + 2
-    cell_h = LABEL_PIXELS + 4
+    # Tall enough for the lowest descender (``_``, ``j``): glyphs must not bleed into the next row.
+    cell_h = int(max(font.getbbox(c)[3] for c in chars)) + 3
     cols = 16
     rows = int(math.ceil(len(chars) / cols))
     glyphs = Image.new("L", (cols * cell_w, rows * cell_h), 0)

@@ -187,7 +187,7 @@ def default_reference() -> Rig:
 
 #: Stand-in head: hm08 ``body`` faces with every vertex above this height (decimetres; the neck
 #: joint is at 5.89).
-STANDIN_HEAD_MIN_Y_DM = 5.6
+STANDIN_HEAD_MIN_Y_DM = 5.8
 #: Stand-in FP locations, (x, y) in hm08 decimetres for the subject's left side and the midline;
 #: the anchor is the front-most surface point there.
 _STANDIN_FP_XY = {

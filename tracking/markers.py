@@ -11,6 +11,7 @@ the same estimator the tracker uses every frame, so a still marker keeps exactly
 """
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -156,6 +157,25 @@ def _window(radius_px: float) -> int:
     return int(np.ceil(2.0 * radius_px)) + 2
 
 
+@functools.lru_cache(maxsize=16)
+def _window_geometry(half: int) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray]:
+    """The refinement window of half-size ``half``.
+
+    Returns the (k,) pixel offsets dx, dy of the disc of radius ``half - 1`` followed by the square's
+    border, the number of disc pixels, the (3, nb) least-squares map from the border's values to
+    the background plane (level, x slope, y slope), and the disc's offsets as (k_disc, 2) dy, dx.
+    """
+    offs = np.arange(-half, half + 1)
+    dy, dx = (a.ravel() for a in np.meshgrid(offs, offs, indexing="ij"))
+    disc = dx**2 + dy**2 <= (half - 1) ** 2
+    border = (np.abs(dx) == half) | (np.abs(dy) == half)
+    ox = np.concatenate([dx[disc], dx[border]]).astype(np.float32)
+    oy = np.concatenate([dy[disc], dy[border]]).astype(np.float32)
+    nd = int(disc.sum())
+    design = np.column_stack([np.ones(border.sum()), dx[border], dy[border]])
+    return ox, oy, nd, np.linalg.pinv(design).astype(np.float32), np.column_stack([oy, ox]).astype(np.int64)
+
+
 def refine_markers(
     channel: np.ndarray,
     points: np.ndarray,
@@ -165,17 +185,18 @@ def refine_markers(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-pixel dot centres near ``points``, for all points at once.
 
-    In a square window around each point the background is the plane through the window's border
-    pixels; darkness below it, less :data:`CENTROID_THRESHOLD` of the peak, weights a centroid taken
-    inside a disc around the current estimate. The window is re-centred ``iterations`` times
-    (a mean shift), so it converges on the dot from up to about one radius away.
+    In a square window centred on the pixel nearest each point, the background is the plane
+    through the window's border pixels; darkness below it, less :data:`CENTROID_THRESHOLD` of the
+    peak, weights a centroid over the disc inside the border. The window moves to the new centre's
+    pixel and the centroid is taken again, up to ``iterations`` times, until the pixel stays (a mean
+    shift): the result depends only on that pixel, so a still dot gives exactly the same centre.
 
     Parameters
     ----------
     channel : (h, w) uint8
         Marker channel (markers dark).
     points : (n, 2) float64
-        Start positions (x, y), pixels.
+        Start positions (x, y), pixels, within about one dot radius of the dot.
     radius_px : float or (n,) float64
         Expected dot radius; sets the window (one size for all: the largest).
 
@@ -190,48 +211,40 @@ def refine_markers(
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     n = len(pts)
-    r = float(np.max(radius_px)) if np.size(radius_px) else 1.0
-    half = _window(r)
+    half = _window(float(np.max(radius_px)) if np.size(radius_px) else 1.0)
+    ox, oy, nd, plane, _ = _window_geometry(half)
     h, w = channel.shape
-    offs = np.arange(-half, half + 1)
-    dy, dx = np.meshgrid(offs, offs, indexing="ij")
-    border = (np.abs(dx) == half) | (np.abs(dy) == half)
-    design = np.column_stack([np.ones(border.sum()), dx[border], dy[border]])
-    plane_pinv = np.linalg.pinv(design)  # (3, nb)
-    full = np.stack([np.ones_like(dx), dx, dy]).reshape(3, -1).astype(np.float64)  # (3, P*P)
-    disc_r2 = float(half - 1) ** 2
-    centers = pts.copy()
+    flat_img = channel.reshape(-1)
+    lin = oy.astype(np.int64) * w + ox.astype(np.int64)
+    dxd, dyd = ox[:nd], oy[:nd]
+    centers = np.full((n, 2), np.nan)
     contrast = np.zeros(n)
     area = np.zeros(n)
-    valid = np.all(np.isfinite(pts), axis=1)
+    ci = np.round(np.where(np.isfinite(pts), pts, -1e9)).astype(np.int64)
+    todo = np.flatnonzero((ci[:, 0] - half >= 0) & (ci[:, 1] - half >= 0) & (ci[:, 0] + half < w) & (ci[:, 1] + half < h))
     for _ in range(iterations):
-        ci = np.round(np.where(valid[:, None], centers, 0.0)).astype(np.int64)
-        inside = valid & (ci[:, 0] - half >= 0) & (ci[:, 1] - half >= 0) & (ci[:, 0] + half < w) & (ci[:, 1] + half < h)
-        valid = inside
-        if not valid.any():
+        if len(todo) == 0:
             break
-        idx = np.flatnonzero(valid)
-        patches = channel[ci[idx, 1, None, None] + dy[None], ci[idx, 0, None, None] + dx[None]].astype(np.float64)
-        flat = patches.reshape(len(idx), -1)
-        coef = flat[:, border.ravel()] @ plane_pinv.T  # (m, 3)
-        dark = coef @ full - flat  # (m, P*P): darkness below the background plane
-        fx = centers[idx, 0] - ci[idx, 0]
-        fy = centers[idx, 1] - ci[idx, 1]
-        in_disc = (dx.ravel()[None] - fx[:, None]) ** 2 + (dy.ravel()[None] - fy[:, None]) ** 2 <= disc_r2
-        peak = np.max(np.where(in_disc, dark, 0.0), axis=1)
-        wts = np.where(in_disc, np.clip(dark - CENTROID_THRESHOLD * peak[:, None], 0.0, None), 0.0)
+        vals = flat_img[(ci[todo, 1] * w + ci[todo, 0])[:, None] + lin[None]].astype(np.float32)
+        # einsum, not @: tiny products through a multi-threaded BLAS cost milliseconds on a busy machine
+        coef = np.einsum("mb,kb->mk", vals[:, nd:], plane)
+        dark = coef[:, :1] + coef[:, 1:2] * dxd + coef[:, 2:3] * dyd - vals[:, :nd]
+        peak = dark.max(axis=1)
+        wts = np.maximum(dark - CENTROID_THRESHOLD * peak[:, None], 0.0)
         sw = wts.sum(axis=1)
         good = (peak > 0) & (sw > 0)
-        sw_safe = np.where(good, sw, 1.0)
-        cx = ci[idx, 0] + (wts @ dx.ravel()) / sw_safe
-        cy = ci[idx, 1] + (wts @ dy.ravel()) / sw_safe
-        centers[idx] = np.where(good[:, None], np.column_stack([cx, cy]), np.nan)
-        contrast[idx] = peak
-        area[idx] = (wts > 0).sum(axis=1)
-        valid[idx] = good
-    centers[~valid] = np.nan
-    contrast[~valid] = 0.0
-    area[~valid] = 0.0
+        sw[~good] = 1.0
+        cx = ci[todo, 0] + np.einsum("mp,p->m", wts, dxd).astype(np.float64) / sw
+        cy = ci[todo, 1] + np.einsum("mp,p->m", wts, dyd).astype(np.float64) / sw
+        centers[todo, 0] = np.where(good, cx, np.nan)
+        centers[todo, 1] = np.where(good, cy, np.nan)
+        contrast[todo] = np.where(good, peak, 0.0)
+        area[todo] = np.where(good, np.count_nonzero(wts, axis=1), 0.0)
+        new_ci = np.round(np.where(good[:, None], np.column_stack([cx, cy]), ci[todo])).astype(np.int64)
+        inside = (new_ci[:, 0] - half >= 0) & (new_ci[:, 1] - half >= 0) & (new_ci[:, 0] + half < w) & (new_ci[:, 1] + half < h)
+        moved = good & inside & np.any(new_ci != ci[todo], axis=1)
+        ci[todo] = new_ci
+        todo = todo[moved]
     return centers, contrast, area
 
 
