@@ -30,6 +30,9 @@ SEARCH_PIXELS = 96
 #: Candidate IOD sizes in search-image pixels (log-spaced), from a bust to a tightly cropped face.
 SEARCH_IOD_PX = np.geomspace(8.0, 68.0, 13)
 
+#: Frame ICP pairs need normals within about 45 degrees of each other.
+MIN_NORMAL_COS = 0.7
+
 #: Minimum share of the template's pixels that must see the target for a match to count.
 MIN_OVERLAP = 0.6
 
@@ -206,7 +209,8 @@ def _placement(template, img, pt, k, ij, shape) -> Similarity:
 
 def refine_similarity(ref_points: np.ndarray, target_points: np.ndarray, init: Similarity, *,
                       iterations: int = 20, keep: float = 0.8, with_rotation: bool = True,
-                      tree: cKDTree | None = None) -> tuple[Similarity, float]:
+                      tree: cKDTree | None = None, ref_normals: np.ndarray | None = None,
+                      target_normals: np.ndarray | None = None) -> tuple[Similarity, float]:
     """Trimmed similarity ICP: reference face points onto the target point set.
 
     Parameters
@@ -230,13 +234,20 @@ def refine_similarity(ref_points: np.ndarray, target_points: np.ndarray, init: S
         p = inv(ref_points)  # reference samples in the target frame
         d, idx = tree.query(p)
         q = target_points[idx]
-        thr = np.quantile(d, keep)
+        if ref_normals is not None and target_normals is not None:
+            # Pairs whose normals disagree (the chin against the neck or a shoulder) do not count.
+            cos = ((ref_normals @ sim.rotation) * target_normals[idx]).sum(1)
+            d = np.where(cos > MIN_NORMAL_COS, d, np.inf)
+        fin = np.isfinite(d)
+        if fin.sum() < 10:
+            break
+        thr = np.quantile(d[fin], keep)
         m = d <= thr
         # Fit ref = S(target) on the kept pairs.
         new = fit_similarity(q[m], ref_points[m])
         if not with_rotation:
             new = Similarity(new.scale, np.eye(3), ref_points[m].mean(0) - new.scale * q[m].mean(0))
-        res = float(np.mean(d[m]) * sim.scale)
+        res = float(np.mean(d[m]) * sim.scale * (1.0 + (1.0 - fin.mean())))
         delta = np.abs(new.scale / sim.scale - 1) + np.linalg.norm(new.rotation - sim.rotation)
         sim = new
         if delta < 1e-5 and it > 3:
@@ -264,21 +275,29 @@ __all__ = ["FaceTemplate", "make_template", "locate_face", "refine_similarity", 
 
 def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
                        *, depth_fn: DepthFn | None = None, with_rotation: bool = True,
-                       target_points: np.ndarray | None = None) -> tuple[Similarity, dict]:
+                       ref_normals: np.ndarray | None = None) -> tuple[Similarity, dict]:
     """The similarity target -> reference frame: face location by NCC, then trimmed ICP from each
     candidate placement; the candidate whose ICP fits best (residual over the reference IOD) wins.
 
     Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg``.
     """
     loc = locate_face(template, vertices, faces, depth_fn=depth_fn)
-    pts = vertices if target_points is None else target_points
+    from rigging.geometry import vertex_normals
+
+    used = np.unique(faces)
+    pts = vertices[used]
+    tn = vertex_normals(vertices, faces)[used]
     tree = cKDTree(pts)
     rng = np.random.default_rng(0)
-    sub = ref_points[rng.choice(len(ref_points), size=min(600, len(ref_points)), replace=False)]
+    pick = rng.choice(len(ref_points), size=min(600, len(ref_points)), replace=False)
+    sub = ref_points[pick]
+    subn = None if ref_normals is None else ref_normals[pick]
     best = None
     for score, init in loc.candidates:
-        sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree)
+        sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree,
+                                     ref_normals=subn, target_normals=tn)
         if best is None or res < best[1]:
             best = (sim, res, score)
-    sim, res = refine_similarity(ref_points, pts, best[0], iterations=15, with_rotation=with_rotation, tree=tree)
+    sim, res = refine_similarity(ref_points, pts, best[0], iterations=15, with_rotation=with_rotation, tree=tree,
+                                 ref_normals=ref_normals, target_normals=tn)
     return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation)}

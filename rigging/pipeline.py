@@ -225,8 +225,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     skin_faces_mask = skin_part[labels]
     fs = f_in[skin_faces_mask]
     try:
-        sim, finfo = align_to_reference(ref.vertices[rc.face_vertices], rc.template, v_in, fs, depth_fn=depth_fn,
-                                        with_rotation=not paper)
+        sim, finfo = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v_in, fs, depth_fn=depth_fn,
+                                        with_rotation=not paper, ref_normals=rc.normals[rc.icp_vertices])
     except ValueError as exc:
         raise EasyrigError(f"{src_name}: could not find a face in the mesh ({exc})") from None
     if finfo["rotation_deg"] > 25:

@@ -22,7 +22,6 @@ Usage::
 from __future__ import annotations
 
 import functools
-import logging
 import zlib
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -32,8 +31,6 @@ import scipy.sparse
 
 from rigging.rig import FP_NAMES, JOINT_NAMES, MAX_INFLUENCES, Rig, fp_index
 from tools import makehuman, remesh
-
-log = logging.getLogger(__name__)
 
 # ---------------------------------------------------------------------------------------------
 # Constants
@@ -172,17 +169,10 @@ class EvalFace:
 
 
 def default_reference() -> Rig:
-    """The built-in reference rig, or a stand-in with the same structure while it is not built yet."""
-    try:
-        from rigging.reference import load_reference
-    except ImportError:
-        log.warning("rigging.reference is not available; using the stand-in reference rig")
-        return standin_reference()
-    try:
-        return load_reference()
-    except FileNotFoundError:
-        log.warning("the reference rig file is missing; using the stand-in reference rig")
-        return standin_reference()
+    """The built-in reference rig (:func:`rigging.reference.load_reference`)."""
+    from rigging.reference import load_reference
+
+    return load_reference()
 
 
 #: Stand-in head: hm08 ``body`` faces with every vertex above this height (decimetres; the neck
@@ -203,6 +193,9 @@ _STANDIN_FP_XY = {
 @functools.lru_cache(maxsize=1)
 def standin_reference() -> Rig:
     """A rig shaped like the reference (hm08 head skin, metres, FP anchors, 8 weights a vertex).
+
+    Built from hm08 alone, without the reference file: for checks that must not depend on how the
+    reference's FPs and weights were chosen.
 
     FP anchors are the front-most surface points at rough hm08 locations; weights fall off with
     distance to each FP (a Gaussian of 1.5 cm) with the rest on ``head``. Deterministic.
@@ -460,6 +453,7 @@ def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float 
 
     fp = anchors @ verts
     weights = ref.dense_weights()
+    weights /= weights.sum(axis=1, keepdims=True)  # rig files store float32: exact sums in float64
     return EvalFace(
         name=f"seed{seed}/base/m", vertices=verts, faces=faces, fp_true=fp, iod_true=_iod(fp),
         weights_true=weights, expressions=expressions, fp_expression_offsets=offsets,

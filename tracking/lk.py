@@ -61,6 +61,14 @@ class PyramidalLK:
         n = len(pts)
         if n == 0:
             return np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0)
+        h, w = next_gray.shape[:2]
+        # work on the points' bounding box plus the pyramid's reach: most of a frame is not face
+        reach = (self.params.win_size // 2 + 1) * 2**self.params.max_level
+        x0, y0 = np.maximum(np.floor(pts.reshape(n, 2).min(0)).astype(int) - reach, 0)
+        x1, y1 = np.minimum(np.ceil(pts.reshape(n, 2).max(0)).astype(int) + reach + 1, (w, h))
+        if x1 - x0 < w or y1 - y0 < h:
+            prev_gray, next_gray = prev_gray[y0:y1, x0:x1], next_gray[y0:y1, x0:x1]
+            pts = pts - np.array([x0, y0], dtype=np.float32)
         lvl = self.params.max_level
         fwd, st1, _ = cv2.calcOpticalFlowPyrLK(
             prev_gray, next_gray, pts, None, winSize=self._win, maxLevel=lvl, criteria=self._criteria
@@ -71,8 +79,7 @@ class PyramidalLK:
         fb = np.linalg.norm(back.reshape(n, 2) - pts.reshape(n, 2), axis=1).astype(np.float64)
         ok = (st1.ravel() == 1) & (st2.ravel() == 1)
         fb[~ok] = np.inf
-        h, w = next_gray.shape[:2]
-        new = fwd.reshape(n, 2).astype(np.float64)
+        new = fwd.reshape(n, 2).astype(np.float64) + (x0, y0)
         inside = (new[:, 0] >= 0) & (new[:, 1] >= 0) & (new[:, 0] <= w - 1) & (new[:, 1] <= h - 1)
         ok &= inside & (fb <= self.params.fb_threshold_px)
         return new, ok, fb

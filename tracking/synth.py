@@ -394,13 +394,13 @@ def make_occluders(config: SynthConfig, markers_at_rest: np.ndarray, iod_px: flo
     """Occluders that each pass over a random FP once, after the neutral frames, 0.2-0.6 s long."""
     out = []
     start_min = config.neutral_frames / config.fps + 0.3
-    duration = config.frames / config.fps
-    if duration - start_min < 0.6:
+    room = config.frames / config.fps - start_min - 0.3  # the last 0.3 s show every marker again
+    if room < 0.25:
         return out
     for _ in range(config.occlusions):
         target = markers_at_rest[rng.integers(len(FP_NAMES))]
-        length = rng.uniform(0.2, 0.6)
-        start = rng.uniform(start_min, duration - length - 0.3)
+        length = rng.uniform(0.2, min(0.6, room))
+        start = rng.uniform(start_min, start_min + room - length)
         direction = rng.normal(size=2)
         direction /= np.linalg.norm(direction)
         travel = rng.uniform(0.2, 0.4) * iod_px

@@ -147,6 +147,7 @@ class _Performer:
     pivot: np.ndarray  # (3,) target units: rig point under the face-units origin
     min_gap_px: float  # smallest distance between two neutral markers
     retargeter: Retargeter
+    neighbours: np.ndarray  # (m, m) Gaussian weights between neutral markers, zero diagonal
 
 
 class FaceTracker:
@@ -258,7 +259,7 @@ class FaceTracker:
         retargeter = Retargeter(marker_fp, face, fp_face, target_iod=self.target_iod, unmarked=self.config.unmarked)
         return _Performer(
             marker_fp, radius, contrast, np.maximum(area, 1.0), origin, iod_px, model, stable, pivot,
-            _min_gap(pts) if len(pts) > 1 else iod_px, retargeter,
+            _min_gap(pts) if len(pts) > 1 else iod_px, retargeter, _neighbour_weights(face),
         )
 
     # -- tracking ------------------------------------------------------------------------------
@@ -277,20 +278,38 @@ class FaceTracker:
             pos[idx[good]] = refined[good]
             new_found[idx[good]] = True
         pose = self._fit_pose(pos, new_found)
+        disp = self._displacements(pose, pos, new_found)
         lost = np.flatnonzero(~new_found)
         if len(lost):
-            if self._search(channel, pos, new_found, lost, pose) and np.any(perf.stable[lost] & new_found[lost]):
-                pose = self._fit_pose(pos, new_found)
-        face = _to_face(pos, perf.origin_px, perf.iod_px)
-        disp = self._disp.copy()
-        if new_found.any():
-            disp[new_found] = remove_head_motion(pose, perf.model[new_found], face[new_found])
+            self._search(channel, pos, new_found, lost, pose, disp)
+            if np.any(new_found[lost]):
+                if np.any(perf.stable[lost] & new_found[lost]):
+                    pose = self._fit_pose(pos, new_found)
+                disp = self._displacements(pose, pos, new_found)
         self._pos, self._found, self._disp, self._pose, self._prev_gray = pos, new_found, disp, pose, gray
         offsets = perf.retargeter(disp)
         if self._offset_filter is not None:
             offsets = self._offset_filter(offsets, t)
             pose = _smooth_pose(self._pose_filter, pose, t)
         return self._result(t, "tracking", offsets, pose)
+
+    def _displacements(self, pose: HeadPose, pos: np.ndarray, found: np.ndarray) -> np.ndarray:
+        """(m, 2) expression displacements, face units: measured for found markers; for lost ones
+        the last value moved as their neighbours moved since the last frame (a Gaussian-weighted
+        mean of the found markers' changes), so a hidden marker is predicted with the expression."""
+        perf = self._performer
+        disp = self._disp.copy()
+        if found.any():
+            face = _to_face(pos[found], perf.origin_px, perf.iod_px)
+            disp[found] = remove_head_motion(pose, perf.model[found], face)
+        lost = ~found
+        both = found & self._found
+        if lost.any() and both.any():
+            g = perf.neighbours[np.ix_(lost, both)]
+            sw = g.sum(axis=1, keepdims=True)
+            change = disp[both] - self._disp[both]
+            disp[lost] += np.where(sw > 0, g @ change / np.where(sw > 0, sw, 1.0), 0.0)
+        return disp
 
     def _dot_ok(self, idx: np.ndarray, contrast: np.ndarray, area: np.ndarray) -> np.ndarray:
         perf, cfg = self._performer, self.config
@@ -310,15 +329,22 @@ class FaceTracker:
         model = perf.model + np.column_stack([self._disp, np.zeros(len(self._disp))]) * (~perf.stable)[:, None]
         return fit_head_pose(model, np.where(found[:, None], face, np.nan), weights=weights, initial=self._pose)
 
-    def _search(self, channel: np.ndarray, pos: np.ndarray, found: np.ndarray, lost: np.ndarray, pose: HeadPose) -> bool:
-        """Look for each lost marker near its prediction; update ``pos`` and ``found`` in place."""
+    def _search(
+        self, channel: np.ndarray, pos: np.ndarray, found: np.ndarray, lost: np.ndarray, pose: HeadPose, disp: np.ndarray
+    ) -> None:
+        """Look for each lost marker near its prediction; update ``pos`` and ``found`` in place.
+
+        A dot is taken only by the marker whose prediction (or, for a found marker, position) is
+        nearest to it, so two hidden neighbours never swap or share a dot.
+        """
         perf, cfg = self._performer, self.config
-        model = perf.model[lost] + np.column_stack([self._disp[lost], np.zeros(len(lost))])
+        model = perf.model[lost] + np.column_stack([disp[lost], np.zeros(len(lost))])
         pred = _from_face(pose.project(model), perf.origin_px, perf.iod_px)
         h, w = channel.shape
         reach = int(np.ceil(cfg.search_radius_iod * perf.iod_px * pose.scale))
         others = pos[found]
-        any_found = False
+        anchors = np.vstack([others, pred])
+        owner = np.concatenate([np.full(len(others), -1), np.arange(len(lost))])
         for k, i in enumerate(lost):
             px, py = pred[k]
             r = float(perf.radius[i])
@@ -338,6 +364,8 @@ class FaceTracker:
             areas = stats[1:, cv2.CC_STAT_AREA]
             d = np.linalg.norm(cand - pred[k], axis=1)
             plausible = (d <= reach) & (areas >= 0.3 * perf.area[i]) & (areas <= 3.0 * np.pi * (2 * r) ** 2)
+            nearest = owner[np.argmin(np.linalg.norm(cand[:, None] - anchors[None], axis=2), axis=1)]
+            plausible &= nearest == k
             if len(others):
                 near_other = np.min(np.linalg.norm(cand[:, None] - others[None], axis=2), axis=1) < 0.5 * perf.min_gap_px
                 plausible &= ~near_other
@@ -348,10 +376,8 @@ class FaceTracker:
                 if np.all(np.isfinite(c)) and self._dot_ok(np.array([i]), contrast, area)[0]:
                     pos[i] = c[0]
                     found[i] = True
-                    any_found = True
                     others = np.vstack([others, c])
                     break
-        return any_found
 
     # -- output --------------------------------------------------------------------------------
     def _empty(self, t: float, status: str) -> FrameResult:
@@ -387,6 +413,17 @@ def _from_face(face: np.ndarray, origin: np.ndarray, iod_px: float) -> np.ndarra
     p = np.array(face, dtype=np.float64)
     p[..., 1] *= -1.0
     return p * iod_px + origin
+
+
+#: Width of the neighbourhood that carries a hidden marker along, IODs: its nearest few markers.
+NEIGHBOUR_SIGMA_IOD = 0.15
+
+
+def _neighbour_weights(face: np.ndarray) -> np.ndarray:
+    d2 = ((face[:, None] - face[None]) ** 2).sum(-1)
+    g = np.exp(-d2 / (2 * NEIGHBOUR_SIGMA_IOD**2))
+    np.fill_diagonal(g, 0.0)
+    return g
 
 
 def _min_gap(points: np.ndarray) -> float:
