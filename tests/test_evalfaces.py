@@ -31,7 +31,7 @@ def face(reference):
 
 VARIANTS = (
     "decimated_2k/m", "decimated_2k/mm_shifted", "retessellated/cm_moved", "face_crop/mm_moved",
-    "face_mask/m", "base/cm_rotated", "subdivided_100k/m",
+    "face_mask/m", "base/cm_rotated", "subdivided_100k/m", "shoulders/mm_moved",
 )
 
 
@@ -208,6 +208,28 @@ def test_crops_keep_vertices_near_the_fps(variants, face, name, radius):
     kept = v.source.indices
     np.testing.assert_allclose(v.weights_true, face.weights_true[kept], atol=1e-12)
     np.testing.assert_allclose(pts, face.vertices[kept], atol=1e-9)
+
+
+def test_shoulders_extend_the_head_with_root_weights(variants, face):
+    v = variants["shoulders/mm_moved"]
+    n = len(face.vertices)
+    assert len(v.vertices) > n + 300
+    pts = v.to_reference_frame(v.vertices)
+    np.testing.assert_allclose(pts[:n], face.vertices, atol=1e-9)
+    # Below the neck cut: all weight on the root joint, no source on the base face.
+    np.testing.assert_array_equal(v.weights_true[n:, 0], 1.0)
+    assert v.source[n:].nnz == 0
+    np.testing.assert_array_equal(v.hm08_ids[:n], face.hm08_ids)
+    # The extra vertices' expression displacement is hm08's own (mm here).
+    unit = "mouth-open"
+    path = next(p for p in makehuman.expression_units(face.ethnicity) if p.endswith(f"/{unit}.target.gz"))
+    d_true = makehuman.target_displacement(path, len(makehuman.base_mesh().vertices))[v.hm08_ids[n:]] * 0.1
+    np.testing.assert_allclose(_displacements(v)[unit][n:], d_true, atol=1e-9)
+    # One piece, no cracks at the seam: no edge longer than the head's longest.
+    mesh = trimesh.Trimesh(pts, v.faces, process=False)
+    head = trimesh.Trimesh(face.vertices, face.faces, process=False)
+    assert len(mesh.split(only_watertight=False)) == 1
+    assert mesh.edges_unique_length.max() < 2 * head.edges_unique_length.max()
 
 
 def test_rotations_stay_within_ten_degrees(variants):

@@ -21,6 +21,7 @@ Usage::
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import zlib
 from collections.abc import Iterable, Iterator, Sequence
@@ -63,7 +64,10 @@ MAX_OLD = 0.6
 CROP_RADIUS_IOD = 1.0
 #: The tighter ``face_mask`` crop: about what a frontal face scan holds (no ears, no neck).
 MASK_RADIUS_IOD = 0.5
-#: Triangle counts of the decimated and the subdivided variants.
+#: The ``shoulders`` variant: hm08 body above this height and within this |x| (decimetres).
+SHOULDERS_MIN_Y_DM = 4.6
+SHOULDERS_MAX_X_DM = 2.5
+#: Triangle count of the decimated variant.
 DECIMATED_FACES = 2000
 #: Tangential relaxation rounds of the re-tessellated variant.
 RETESSELLATE_ITERATIONS = 3
@@ -76,14 +80,14 @@ UNITS: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 
 #: Mesh operations of the variants: see :func:`make_variants`.
 MESH_VARIANTS: tuple[str, ...] = (
-    "base", "decimated_2k", "subdivided_100k", "retessellated", "face_crop", "face_mask",
+    "base", "decimated_2k", "subdivided_100k", "retessellated", "face_crop", "face_mask", "shoulders",
 )
 #: The default variants, "mesh/frame": every mesh operation in metres, then units and positions
 #: combined onto them. ``subdivided_100k`` is the slow one (about 100k triangles).
 QUICK_VARIANTS: tuple[str, ...] = (
     "base/m", "decimated_2k/m", "retessellated/m", "face_crop/m",
     "base/mm_moved", "decimated_2k/mm_shifted", "retessellated/cm_moved", "face_crop/mm_moved",
-    "face_crop/cm_rotated", "face_mask/m", "face_mask/mm_moved",
+    "face_crop/cm_rotated", "face_mask/m", "face_mask/mm_moved", "shoulders/m", "shoulders/mm_moved",
 )
 HEAVY_VARIANTS: tuple[str, ...] = ("subdivided_100k/m", "subdivided_100k/mm_moved")
 DEFAULT_VARIANTS: tuple[str, ...] = QUICK_VARIANTS + HEAVY_VARIANTS
@@ -128,9 +132,14 @@ class EvalFace:
     seed : int
     source : (n, n_base) sparse float64
         Each vertex's source point on the base face (the whole head, same seed) as a convex
-        combination of the base face's vertices; for the base face, the identity.
+        combination of the base face's vertices; for the base face, the identity. In the
+        ``shoulders`` variant the rows of the vertices below the reference's neck cut are zero.
     ethnicity : str
         Which ethnicity's expression units were applied.
+    shape_weights : dict str -> float
+        The MakeHuman targets (paths in the wheel) and weights that made the face.
+    hm08_ids : (n,) int64 or None
+        The hm08 vertex of each vertex where the topology is hm08's (base, crops, shoulders).
     """
 
     name: str
@@ -147,6 +156,8 @@ class EvalFace:
     seed: int
     source: scipy.sparse.csr_matrix | None = None
     ethnicity: str = ""
+    shape_weights: dict[str, float] = dataclasses.field(default_factory=dict)
+    hm08_ids: np.ndarray | None = None
 
     @property
     def mesh_variant(self) -> str:
@@ -459,6 +470,7 @@ def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float 
         weights_true=weights, expressions=expressions, fp_expression_offsets=offsets,
         units_scale=1.0, transform=np.eye(4), variant="base/m", seed=int(seed),
         source=scipy.sparse.identity(len(verts), format="csr"), ethnicity=ethnicity,
+        shape_weights=targets, hm08_ids=ids.copy(),
     )
 
 
@@ -521,7 +533,9 @@ def make_variants(face: EvalFace, *, seed: int, variants: Iterable[str] = DEFAUL
         - ``retessellated``: a midpoint subdivision, decimation back to the base's triangle count,
           then tangential relaxation on the original surface: new vertices and connectivity;
         - ``face_crop``: the vertices within :data:`CROP_RADIUS_IOD` of the nearest FP;
-        - ``face_mask``: the same within :data:`MASK_RADIUS_IOD` (a frontal face scan).
+        - ``face_mask``: the same within :data:`MASK_RADIUS_IOD` (a frontal face scan);
+        - ``shoulders``: the head with neck and shoulders (hm08 beyond the reference's cut; the
+          extra vertices' true weight is all ``head``).
 
     Returns
     -------
@@ -536,26 +550,37 @@ def make_variants(face: EvalFace, *, seed: int, variants: Iterable[str] = DEFAUL
     for variant, mesh, scale, place in parsed:
         if mesh not in meshes:
             meshes[mesh] = _MESH_OPS[mesh](face)
-        verts, faces, source = meshes[mesh]
         rng = np.random.default_rng([int(seed), zlib.crc32(variant.encode())])
         transform = _frame_transform(rng, scale, place)
-        out.append(_assemble(face, variant, verts, faces, source, displacement, transform))
+        out.append(_assemble(face, variant, meshes[mesh], displacement, transform))
     return out
 
 
-def _assemble(face, variant, verts, faces, source, displacement, transform) -> EvalFace:
+def _assemble(face, variant, mesh, displacement, transform) -> EvalFace:
+    """The variant's EvalFace from a mesh operation's result.
+
+    ``mesh`` is (vertices, faces, source, hm08_ids, truth): ``truth`` is None (weights and
+    displacements interpolated through ``source``) or a pair (weights (n, 31), {unit: (n, 3)})
+    given directly.
+    """
+    verts, faces, source, hm08_ids, truth = mesh
     a, t = transform[:3, :3], transform[:3, 3]
     v = verts @ a.T + t
-    weights = np.asarray(source @ face.weights_true)
-    weights /= weights.sum(axis=1, keepdims=True)
-    expressions = {u: v + np.asarray(source @ d) @ a.T for u, d in displacement.items()}
+    if truth is None:
+        weights = np.asarray(source @ face.weights_true)
+        disp = {u: np.asarray(source @ d) for u, d in displacement.items()}
+    else:
+        weights, disp = truth
+    weights = weights / weights.sum(axis=1, keepdims=True)
+    expressions = {u: v + d @ a.T for u, d in disp.items()}
     fp = face.fp_true @ a.T + t
     return EvalFace(
         name=f"seed{face.seed}/{variant}", vertices=v, faces=faces.copy(), fp_true=fp, iod_true=_iod(fp),
         weights_true=weights, expressions=expressions,
         fp_expression_offsets={u: o @ a.T for u, o in face.fp_expression_offsets.items()},
         units_scale=float(np.cbrt(np.linalg.det(a))), transform=transform, variant=variant, seed=face.seed,
-        source=source, ethnicity=face.ethnicity,
+        source=source, ethnicity=face.ethnicity, shape_weights=dict(face.shape_weights),
+        hm08_ids=None if hm08_ids is None else hm08_ids.copy(),
     )
 
 
@@ -581,25 +606,25 @@ def _from_closest(face: EvalFace, points: np.ndarray):
 
 
 def _op_base(face):
-    return face.vertices, face.faces, scipy.sparse.identity(len(face.vertices), format="csr")
+    return face.vertices, face.faces, scipy.sparse.identity(len(face.vertices), format="csr"), face.hm08_ids, None
 
 
 def _op_decimated(face):
     v, f = remesh.decimate(face.vertices, face.faces, DECIMATED_FACES)
-    return v, f, _from_closest(face, v)
+    return v, f, _from_closest(face, v), None, None
 
 
 def _op_subdivided(face):
     v1, f1, s1 = remesh.subdivide_midpoint(face.vertices, face.faces)
     v2, f2, s2 = remesh.split_sqrt3(v1, f1)
-    return v2, f2, (s2 @ s1).tocsr()
+    return v2, f2, (s2 @ s1).tocsr(), None, None
 
 
 def _op_retessellated(face):
     v1, f1, _ = remesh.subdivide_midpoint(face.vertices, face.faces)
     v2, f2 = remesh.decimate(v1, f1, len(face.faces))
     v3, tri, bary = remesh.relax_on_surface(v2, f2, face.vertices, face.faces, iterations=RETESSELLATE_ITERATIONS)
-    return v3, f2, remesh.barycentric_matrix(tri, bary, face.faces, len(face.vertices))
+    return v3, f2, remesh.barycentric_matrix(tri, bary, face.faces, len(face.vertices)), None, None
 
 
 def _op_face_crop(face, radius_iod=CROP_RADIUS_IOD):
@@ -609,7 +634,52 @@ def _op_face_crop(face, radius_iod=CROP_RADIUS_IOD):
     f = f[remesh.largest_component(f, len(face.vertices))]
     v, f, kept = remesh.compact(face.vertices, f)
     source = scipy.sparse.identity(len(face.vertices), format="csr")[kept]
-    return v, f, source
+    ids = None if face.hm08_ids is None else face.hm08_ids[kept]
+    return v, f, source, ids, None
+
+
+def _op_shoulders(face):
+    """The head with neck and shoulders: hm08 ``body`` faces above :data:`SHOULDERS_MIN_Y_DM`.
+
+    The vertices the reference lacks get the root joint ``head`` as true weight (the paper's rule
+    for what lies outside the face, section 6.1) and their own expression-unit displacements.
+    """
+    if face.hm08_ids is None or not face.shape_weights:
+        raise ValueError("the shoulders variant needs a base face from make_face (hm08_ids and shape_weights)")
+    base = makehuman.base_mesh()
+    quads = np.array(base.group_faces("body"), dtype=np.int64)
+    bv = base.vertices[quads]
+    keep = (bv[:, :, 1] > SHOULDERS_MIN_Y_DM).all(axis=1) & (np.abs(bv[:, :, 0]) < SHOULDERS_MAX_X_DM).all(axis=1)
+    tris = np.vstack([quads[keep][:, [0, 1, 2]], quads[keep][:, [0, 2, 3]]])
+    ids = np.unique(np.concatenate([face.hm08_ids, tris.ravel()]))
+    extra = np.setdiff1d(ids, face.hm08_ids)
+    ids = np.concatenate([face.hm08_ids, extra])  # the base face's vertices first, in its order
+    remap = np.full(len(base.vertices), -1, dtype=np.int64)
+    remap[ids] = np.arange(len(ids))
+    # Reference triangles where they exist (same triangulation), hm08 quads split elsewhere.
+    ref_set = np.zeros(len(base.vertices), dtype=bool)
+    ref_set[face.hm08_ids] = True
+    outside = ~ref_set[tris].all(axis=1)
+    faces = np.vstack([face.faces, remap[tris[outside]]])
+    morphed = base.vertices[extra].copy()
+    local = np.full(len(base.vertices), -1, dtype=np.int64)
+    local[extra] = np.arange(len(extra))
+    for path in sorted(face.shape_weights):
+        idx, off = makehuman.read_target(path)
+        m = local[idx] >= 0
+        np.add.at(morphed, local[idx[m]], face.shape_weights[path] * off[m])
+    verts = np.vstack([face.vertices, morphed * makehuman.HM08_TO_METRES])
+    weights = np.zeros((len(ids), len(JOINT_NAMES)))
+    weights[: len(face.vertices)] = face.weights_true
+    weights[len(face.vertices):, 0] = 1.0
+    paths = {_unit_name(p): p for p in makehuman.expression_units(face.ethnicity)}
+    disp = {}
+    for u, e in face.expressions.items():
+        d_extra = makehuman.target_displacement(paths[u], len(base.vertices))[extra] * makehuman.HM08_TO_METRES
+        disp[u] = np.vstack([e - face.vertices, d_extra])
+    n_base = len(face.vertices)
+    source = scipy.sparse.identity(len(ids), format="csr")[:, :n_base]
+    return verts, faces, source.tocsr(), ids, (weights, disp)
 
 
 _MESH_OPS = {
@@ -619,6 +689,7 @@ _MESH_OPS = {
     "retessellated": _op_retessellated,
     "face_crop": _op_face_crop,
     "face_mask": functools.partial(_op_face_crop, radius_iod=MASK_RADIUS_IOD),
+    "shoulders": _op_shoulders,
 }
 
 

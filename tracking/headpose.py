@@ -33,14 +33,6 @@ class HeadPose:
         return self.scale * (np.asarray(model) @ self.rotation.T)[:, :2] + self.translation
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) cross-product matrices of vectors (n, 3)."""
-    z = np.zeros(len(v))
-    return np.stack(
-        [np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1), np.stack([-v[:, 1], v[:, 0], z], 1)], 1
-    )
-
-
 def fit_head_pose(
     model: np.ndarray,
     observed: np.ndarray,
@@ -48,7 +40,7 @@ def fit_head_pose(
     weights: np.ndarray | None = None,
     initial: HeadPose | None = None,
     iterations: int = 10,
-    tolerance: float = 1e-10,
+    tolerance: float = 1e-9,
 ) -> HeadPose:
     """Weak-perspective pose mapping ``model`` (n, 3) onto ``observed`` (n, 2); n >= 4.
 
@@ -65,20 +57,22 @@ def fit_head_pose(
     X, u, w = X[ok], u[ok], w[ok]
     pose = initial or HeadPose()
     R, log_s, t = pose.rotation.copy(), np.log(pose.scale), pose.translation.copy()
-    sw = np.sqrt(np.repeat(w, 2))
+    J = np.zeros((len(X), 2, 6))
+    J[:, 0, 4] = 1.0
+    J[:, 1, 5] = 1.0
     for _ in range(iterations):
         s = np.exp(log_s)
         Y = X @ R.T
-        r = (s * Y[:, :2] + t - u).reshape(-1)
-        J = np.zeros((len(X), 2, 6))
-        J[:, :, 0:3] = -s * _skew(Y)[:, :2, :]
-        J[:, :, 3] = s * Y[:, :2]
-        J[:, 0, 4] = 1.0
-        J[:, 1, 5] = 1.0
-        J = J.reshape(-1, 6) * sw[:, None]
-        step = -np.linalg.lstsq(J, r * sw, rcond=None)[0]
-        if not np.any(step):
+        r = s * Y[:, :2] + t - u  # (n, 2)
+        # d(R X) = omega x (R X): x row (0, Yz, -Yy), y row (-Yz, 0, Yx); then d/dlog s, d/dt
+        J[:, 0, 1], J[:, 0, 2], J[:, 0, 3] = s * Y[:, 2], -s * Y[:, 1], s * Y[:, 0]
+        J[:, 1, 0], J[:, 1, 2], J[:, 1, 3] = -s * Y[:, 2], s * Y[:, 0], s * Y[:, 1]
+        # normal equations by einsum: tiny products through a threaded BLAS are slow when busy
+        a = np.einsum("n,nki,nkj->ij", w, J, J)
+        b = np.einsum("n,nki,nk->i", w, J, r)
+        if not np.any(b):
             break
+        step = -np.linalg.solve(a, b)
         R = cv2.Rodrigues(step[:3])[0] @ R
         log_s += step[3]
         t = t + step[4:]

@@ -233,7 +233,7 @@ class FaceTracker:
         self._found = np.ones(m, bool)
         self._disp = np.zeros((m, 2))
         self._pose = HeadPose()
-        self._prev_gray = gray
+        self._prev_lk = self._lk.prepare(gray)
         smooth = cfg.smoothing
         self._offset_filter = OneEuroFilter(smooth) if smooth else None
         self._pose_filter = OneEuroFilter(smooth) if smooth else None
@@ -271,7 +271,8 @@ class FaceTracker:
         pos = self._pos.copy()
         new_found = np.zeros_like(found)
         if len(idx):
-            moved, ok, _ = self._lk.track(self._prev_gray, gray, pos[idx])
+            lk_frame = self._lk.prepare(gray)
+            moved, ok, _ = self._lk.track(self._prev_lk, lk_frame, pos[idx])
             refined, contrast, area = refine_markers(channel, moved, radius_px=perf.radius[idx])
             snap = np.linalg.norm(refined - moved, axis=1)
             good = ok & self._dot_ok(idx, contrast, area) & (snap <= cfg.max_snap_px)
@@ -286,7 +287,8 @@ class FaceTracker:
                 if np.any(perf.stable[lost] & new_found[lost]):
                     pose = self._fit_pose(pos, new_found)
                 disp = self._displacements(pose, pos, new_found)
-        self._pos, self._found, self._disp, self._pose, self._prev_gray = pos, new_found, disp, pose, gray
+        self._pos, self._found, self._disp, self._pose = pos, new_found, disp, pose
+        self._prev_lk = lk_frame if len(idx) else self._lk.prepare(gray)
         offsets = perf.retargeter(disp)
         if self._offset_filter is not None:
             offsets = self._offset_filter(offsets, t)

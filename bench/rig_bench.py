@@ -1,0 +1,224 @@
+"""Benchmark of ``easyrig rig``: accuracy against ground truth and speed, with two baselines.
+
+    python -m bench.rig_bench                      # 40 faces x the quick variants (long)
+    python -m bench.rig_bench --faces 10 --variants base/m decimated_2k/mm_shifted face_crop/m
+
+Prints, for easyrig (``paper`` and ``full``) and the baselines (a) similarity alignment plus
+closest-point transfer and (b) trimesh's ``nricp_amberg`` with no landmarks: FP error over the IOD
+(median / p90 / max), the paper's error, weight error, deformation ratio, lip bleed (METRICS.md);
+then time per stage and peak memory at about 1k, 12k, 50k and 200k triangles.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+import tracemalloc
+import warnings
+
+import numpy as np
+
+from rigging.frame import align_to_reference
+from rigging.geometry import SurfaceLocator
+from rigging.mesh import Mesh
+from rigging.pipeline import _ref_cache, IMAGE_SIZE, rig
+from rigging.rig import FP_NAMES, JOINT_NAMES, LOWER_LIP_FPS, UPPER_LIP_FPS, Rig, fp_index
+from rigging.weights import idw_weights, keep_largest
+
+SEEDS_START = 1000
+
+
+# --------------------------------------------------------------------------------- metrics
+
+def fp_error(pred: np.ndarray, true: np.ndarray) -> float:
+    iod = np.linalg.norm(true[fp_index("eye_outer_l")] - true[fp_index("eye_outer_r")])
+    return float(np.linalg.norm(pred - true, axis=1).mean() / iod)
+
+
+def paper_error(pred: np.ndarray, true: np.ndarray) -> float:
+    diag = np.linalg.norm(np.ptp(true, axis=0))
+    return float(np.linalg.norm(pred - true, axis=1).sum() / diag)
+
+
+def weight_error(dense_pred: np.ndarray, dense_true: np.ndarray) -> float:
+    return float(0.5 * np.abs(dense_pred - dense_true).sum(1).mean())
+
+
+def share_wrong(vertices, dense, fp_offsets, true_pos) -> float:
+    disp = np.vstack([np.zeros((1, 3)), fp_offsets])
+    skinned = vertices + dense @ disp
+    motion = np.linalg.norm(true_pos - vertices, axis=1)
+    m = motion > 0.05 * motion.max()
+    if not m.any():
+        return float("nan")
+    return float(np.linalg.norm(skinned[m] - true_pos[m], axis=1).mean() / motion[m].mean())
+
+
+def deformation_ratios(face, dense_pred) -> list[float]:
+    out = []
+    for u, true_pos in face.expressions.items():
+        off = face.fp_expression_offsets[u]
+        a = share_wrong(face.vertices, dense_pred, off, true_pos)
+        b = share_wrong(face.vertices, face.weights_true, off, true_pos)
+        if np.isfinite(a) and np.isfinite(b) and b > 1e-9:
+            out.append(a / b)
+    return out
+
+
+_UP = np.array([fp_index(n) + 1 for n in UPPER_LIP_FPS])
+_LO = np.array([fp_index(n) + 1 for n in LOWER_LIP_FPS])
+
+
+def lip_bleed(dense_pred, dense_true) -> int:
+    """Vertices of one lip (true weight from that lip's FPs > 0.2, none from the other's) holding more
+    than 5 % weight from the other lip's FPs."""
+    tu, tl = dense_true[:, _UP].sum(1), dense_true[:, _LO].sum(1)
+    pu, pl = dense_pred[:, _UP].sum(1), dense_pred[:, _LO].sum(1)
+    upper = (tu > 0.2) & (tl < 1e-6)
+    lower = (tl > 0.2) & (tu < 1e-6)
+    return int(((upper & (pl > 0.05)) | (lower & (pu > 0.05))).sum())
+
+
+# --------------------------------------------------------------------------------- baselines
+
+def _dense_from(joints, weights, n):
+    d = np.zeros((n, len(JOINT_NAMES)))
+    np.add.at(d, (np.arange(n)[:, None], joints), weights)
+    return d
+
+
+def baseline_similarity(ref: Rig, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(a) similarity alignment + closest-point transfer: (fp (30, 3), dense weights (n, 31))."""
+    rc = _ref_cache(ref, None, IMAGE_SIZE)
+    sim, _ = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v, f,
+                                ref_normals=rc.normals[rc.icp_vertices])
+    vt = sim(v)
+    fp, _, _, _ = SurfaceLocator(vt, f).query(ref.fp_positions)
+    cl, tri, _, _ = rc.locator.query(vt)
+    dense = idw_weights(ref.vertices, ref.faces, rc.dense, tri, cl)
+    j, w = keep_largest(dense)
+    return sim.inverse()(fp), _dense_from(j, w, len(v))
+
+
+def baseline_nricp(ref: Rig, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(b) trimesh ``nricp_amberg`` (no landmarks) of the reference face onto the similarity-aligned
+    target; FPs from their anchors on the deformed reference, weights by closest point."""
+    import trimesh
+    from trimesh.registration import nricp_amberg
+
+    rc = _ref_cache(ref, None, IMAGE_SIZE)
+    sim, _ = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v, f,
+                                ref_normals=rc.normals[rc.icp_vertices])
+    vt = sim(v)
+    src = trimesh.Trimesh(ref.vertices, ref.faces, process=False)
+    tgt = trimesh.Trimesh(vt, f, process=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        deformed = nricp_amberg(src, tgt, steps=[[0.02, 3, 0.5, 10], [0.007, 3, 0.5, 10], [0.002, 3, 0.5, 10]])
+    fpf = ref.faces[ref.fp_triangles]
+    fp = (ref.fp_barycentric[:, :, None] * deformed[fpf]).sum(1)
+    fp, _, _, _ = SurfaceLocator(vt, f).query(fp)
+    loc = SurfaceLocator(deformed, ref.faces)
+    cl, tri, bary, _ = loc.query(vt)
+    # IDW on the deformed triangle, weights of the reference vertices.
+    dense = idw_weights(deformed, ref.faces, rc.dense, tri, cl)
+    j, w = keep_largest(dense)
+    return sim.inverse()(fp), _dense_from(j, w, len(v))
+
+
+# --------------------------------------------------------------------------------- runs
+
+def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
+    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "bleed": [], "time": [], "names": []} for m in methods}
+    for face in faces:
+        mesh = Mesh(face.vertices, face.faces)
+        for m in methods:
+            t = time.perf_counter()
+            if m in ("paper", "full"):
+                r = rig(mesh, ref, method=m)
+                fp, dense = r.rig.fp_positions, r.rig.dense_weights()
+            elif m == "similarity":
+                fp, dense = baseline_similarity(ref, face.vertices, face.faces)
+            else:
+                fp, dense = baseline_nricp(ref, face.vertices, face.faces)
+            dt = time.perf_counter() - t
+            e = res[m]
+            e["fp"].append(fp_error(fp, face.fp_true))
+            e["paper"].append(paper_error(fp, face.fp_true))
+            e["weight"].append(weight_error(dense, face.weights_true))
+            e["deform"].extend(deformation_ratios(face, dense))
+            e["bleed"].append(lip_bleed(dense, face.weights_true))
+            e["time"].append(dt)
+            e["names"].append(face.name)
+        print(f"  {face.name}: " + "  ".join(f"{m} {res[m]['fp'][-1] * 100:.1f}%" for m in methods), flush=True)
+    return res
+
+
+def print_accuracy(res) -> None:
+    print()
+    print(f"{'method':<11} {'n':>4} {'FP med %':>9} {'p90 %':>7} {'max %':>7} {'paper err':>9} {'weight err':>10} "
+          f"{'deform':>7} {'lip bleed':>9} {'s/face':>7}")
+    for m, e in res.items():
+        fp = np.array(e["fp"]) * 100
+        print(f"{m:<11} {len(fp):>4} {np.median(fp):>9.2f} {np.quantile(fp, 0.9):>7.2f} {fp.max():>7.2f} "
+              f"{np.median(e['paper']):>9.3f} {np.mean(e['weight']):>10.3f} {np.median(e['deform']):>7.2f} "
+              f"{int(np.sum(e['bleed'])):>9d} {np.median(e['time']):>7.2f}")
+    worst = {m: e["names"][int(np.argmax(e["fp"]))] for m, e in res.items()}
+    print("worst face per method:", worst)
+
+
+def speed_table(ref, seed: int) -> None:
+    from tools import remesh
+    from tools.evalfaces import make_face
+
+    face = make_face(seed, ref)
+    v0, f0 = face.vertices, face.faces
+    sizes = {}
+    sizes["1k"] = remesh.decimate(v0, f0, 1000)
+    v1, f1, _ = remesh.subdivide_midpoint(v0, f0)
+    sizes["12k"] = remesh.decimate(v1, f1, 12000)
+    sizes["50k"] = remesh.decimate(*remesh.subdivide_midpoint(v1, f1)[:2], 50000)
+    v2, f2, _ = remesh.subdivide_midpoint(v1, f1)
+    v3, f3, _ = remesh.subdivide_midpoint(v2, f2)
+    sizes["200k"] = remesh.decimate(v3, f3, 200000) if len(f3) > 200000 else (v3, f3)
+    print()
+    print("speed, method full (best of 3; peak memory by tracemalloc in a separate run)")
+    stages = ("frame", "depth", "landmarks", "refine", "fps", "dense", "weights", "total")
+    print(f"{'size':<6} {'tris':>7} " + " ".join(f"{s:>9}" for s in stages) + f" {'peak MB':>8}")
+    for name, (v, f) in sizes.items():
+        mesh = Mesh(v, f)
+        best = None
+        for _ in range(3):
+            r = rig(mesh, ref)
+            if best is None or r.report["timings_s"]["total"] < best["total"]:
+                best = r.report["timings_s"]
+        tracemalloc.start()
+        rig(mesh, ref)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        print(f"{name:<6} {len(f):>7} " + " ".join(f"{best.get(s, 0.0):>9.3f}" for s in stages) + f" {peak / 2**20:>8.1f}")
+
+
+def main(argv=None) -> int:
+    from tools.evalfaces import FIXTURE_UNITS, QUICK_VARIANTS, default_reference, eval_set
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--faces", type=int, default=40)
+    ap.add_argument("--variants", nargs="+", default=list(QUICK_VARIANTS))
+    ap.add_argument("--methods", nargs="+", default=["paper", "full", "similarity", "nricp"])
+    ap.add_argument("--no-speed", action="store_true")
+    args = ap.parse_args(argv)
+    warnings.filterwarnings("ignore", category=UserWarning)
+    ref = default_reference()
+    seeds = range(SEEDS_START, SEEDS_START + args.faces)
+    print(f"{args.faces} faces (seeds {seeds.start}..{seeds.stop - 1}) x {len(args.variants)} variants: "
+          f"{', '.join(args.variants)}")
+    faces = eval_set(seeds, args.variants, reference=ref, units=FIXTURE_UNITS)
+    res = evaluate(faces, ref, args.methods)
+    print_accuracy(res)
+    if not args.no_speed:
+        speed_table(ref, SEEDS_START)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
