@@ -1,38 +1,15 @@
 """Helpers every subcommand shares: atomic output files, progress bars, JSON reading."""
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from rigging.errors import EasyrigError
+from rigging.fileio import atomic_output
 
-
-@contextlib.contextmanager
-def atomic_output(path: str | os.PathLike, *, suffix: str | None = None) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds.
-
-    Nothing half-written is ever left at ``path`` (DESIGN.md: write to a temporary file, then rename).
-    """
-    path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise EasyrigError(f"{path}: the folder {parent} does not exist; create it or choose another output path")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp_path, 0o666 & ~umask)  # mkstemp makes 0600; outputs get the usual mode
-    try:
-        yield tmp_path
-        os.replace(tmp_path, path)
-    finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+__all__ = ["atomic_output", "write_json_atomic", "read_json", "progress_bar"]
 
 
 def write_json_atomic(path: str | os.PathLike, data: Any) -> None:

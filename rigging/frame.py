@@ -30,6 +30,9 @@ SEARCH_PIXELS = 96
 #: Candidate IOD sizes in search-image pixels (log-spaced), from a bust to a tightly cropped face.
 SEARCH_IOD_PX = np.geomspace(8.0, 68.0, 13)
 
+#: Extra yaw angles (degrees) the face search tries the target at.
+TRY_YAW_DEG = 20.0
+
 #: Frame ICP pairs need normals within about 45 degrees of each other.
 MIN_NORMAL_COS = 0.7
 
@@ -281,7 +284,16 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
 
     Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg``.
     """
-    loc = locate_face(template, vertices, faces, depth_fn=depth_fn)
+    # The NCC runs on the target as given and turned by +-TRY_YAW_DEG about Y: a face turned up to
+    # about 20 degrees matches one of them; the ICP then picks the best and finds the exact rotation.
+    c = vertices.mean(0)
+    cands = []
+    for yaw in ((0.0, -TRY_YAW_DEG, TRY_YAW_DEG) if with_rotation else (0.0,)):
+        a = np.radians(yaw)
+        rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        turn = Similarity(1.0, rot, c - rot @ c)
+        loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn)
+        cands += [(score, init.compose(turn)) for score, init in loc.candidates]
     from rigging.geometry import vertex_normals
 
     used = np.unique(faces)
@@ -293,7 +305,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     sub = ref_points[pick]
     subn = None if ref_normals is None else ref_normals[pick]
     best = None
-    for score, init in loc.candidates:
+    for score, init in cands:
         sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree,
                                      ref_normals=subn, target_normals=tn)
         if best is None or res < best[1]:

@@ -15,13 +15,13 @@ problem and the fix.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from rigging.errors import MeshError
+from rigging.fileio import atomic_write_bytes
 
 #: Extensions :func:`load_mesh` reads, and the trimesh file type of each.
 LOAD_FORMATS: dict[str, str] = {
@@ -280,31 +280,6 @@ def save_mesh(mesh: Mesh | tuple, path: str | os.PathLike) -> None:
         if isinstance(data, str):
             data = data.encode()
     atomic_write_bytes(p, data, error=MeshError)
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, error: type[Exception] = MeshError) -> None:
-    """Write ``data`` to a temporary file beside ``path``, then rename it onto ``path``.
-
-    ``error`` is the exception type raised (with a one-line message) when the folder is missing or
-    not writable.
-    """
-    p = Path(path)
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise error(f"{p}: the folder {parent} does not exist; create it or choose another output path")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=parent)
-    except OSError as exc:
-        raise error(f"{p}: cannot write in {parent} ({exc.strerror}); choose a writable folder") from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, p)
-    except OSError as exc:
-        raise error(f"{p}: cannot write the file ({exc.strerror}); check the path and free space") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 # --- private helpers -------------------------------------------------------------------------

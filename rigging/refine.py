@@ -17,7 +17,7 @@ from rigging.geometry import SurfaceLocator
 from rigging.rbf import RBFWarp
 
 #: Kernel widths (fraction of the IOD) of the successive rounds: coarse shape first, then detail.
-ROUND_SIGMAS = (0.6, 0.4, 0.3, 0.22, 0.16)
+ROUND_SIGMAS = (0.6, 0.45, 0.35)
 
 #: Pairs farther apart than this (fraction of the IOD) are not the same surface.
 MAX_PAIR_DISTANCE = 0.15
@@ -53,7 +53,7 @@ def farthest_point_subset(points: np.ndarray, count: int, *, seed: int = 0) -> n
 def nonrigid_icp(ref_pts: np.ndarray, ref_normals: np.ndarray, tar_pts: np.ndarray, tar_normals: np.ndarray,
                  tar_locator: SurfaceLocator, tar_face_normals: np.ndarray, anchors_src: np.ndarray,
                  anchors_tar: np.ndarray, iod: float, *, sigmas=ROUND_SIGMAS, centers: int = 120,
-                 smoothing: float = 1e-3, anchor_weight: float = 4.0) -> Refinement:
+                 smoothing: float = 1e-2, anchor_weight: float = 1.0) -> Refinement:
     """Refine the warp reference -> target.
 
     Parameters

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from rigging.errors import RigFileError
-from rigging.mesh import atomic_write_bytes
+from rigging.fileio import atomic_write_bytes
 from rigging.rig import FP_NAMES, JOINT_NAMES, MAX_INFLUENCES, ROOT_JOINT, Rig
 
 #: Version of the easyrig layout inside the glTF file; bumped when :func:`read_rig` must tell apart.

@@ -33,6 +33,10 @@ class MarkerError(EasyrigError):
 CENTROID_THRESHOLD = 0.25
 
 
+#: A border pixel darker than the border's median by more than this share of the window's depth
+#: is a neighbouring dot, not background, and is left out of the background plane.
+BORDER_OUTLIER = 0.25
+
 #: Detection binarises the top-hat at this share of its 99.7th percentile (the dots' darkness when
 #: dots cover at least 0.3 % of the image, as 20 dots of radius 3 px do at 640 x 480).
 DETECT_LEVEL = 0.5
@@ -154,7 +158,7 @@ def detect_markers(
 
 def _window(radius_px: float) -> int:
     """Half-size of the refinement window for dots of ``radius_px``: the dot plus a rim of background."""
-    return int(np.ceil(2.0 * radius_px)) + 2
+    return int(np.ceil(1.5 * radius_px)) + 2
 
 
 @functools.lru_cache(maxsize=16)
@@ -162,8 +166,8 @@ def _window_geometry(half: int) -> tuple[np.ndarray, np.ndarray, int, np.ndarray
     """The refinement window of half-size ``half``.
 
     Returns the (k,) pixel offsets dx, dy of the disc of radius ``half - 1`` followed by the square's
-    border, the number of disc pixels, the (3, nb) least-squares map from the border's values to
-    the background plane (level, x slope, y slope), and the disc's offsets as (k_disc, 2) dy, dx.
+    border, the number of disc pixels, the border's (nb, 3) design matrix for the background
+    plane (level, x slope, y slope), and its rows' outer products (nb, 9).
     """
     offs = np.arange(-half, half + 1)
     dy, dx = (a.ravel() for a in np.meshgrid(offs, offs, indexing="ij"))
@@ -172,8 +176,8 @@ def _window_geometry(half: int) -> tuple[np.ndarray, np.ndarray, int, np.ndarray
     ox = np.concatenate([dx[disc], dx[border]]).astype(np.float32)
     oy = np.concatenate([dy[disc], dy[border]]).astype(np.float32)
     nd = int(disc.sum())
-    design = np.column_stack([np.ones(border.sum()), dx[border], dy[border]])
-    return ox, oy, nd, np.linalg.pinv(design).astype(np.float32), np.column_stack([oy, ox]).astype(np.int64)
+    design = np.column_stack([np.ones(border.sum()), dx[border], dy[border]]).astype(np.float32)
+    return ox, oy, nd, design, (design[:, :, None] * design[:, None, :]).reshape(-1, 9)
 
 
 def refine_markers(
@@ -181,15 +185,18 @@ def refine_markers(
     points: np.ndarray,
     *,
     radius_px: float | np.ndarray,
+    others: np.ndarray | None = None,
     iterations: int = 3,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-pixel dot centres near ``points``, for all points at once.
 
-    In a square window centred on the pixel nearest each point, the background is the plane
-    through the window's border pixels; darkness below it, less :data:`CENTROID_THRESHOLD` of the
-    peak, weights a centroid over the disc inside the border. The window moves to the new centre's
-    pixel and the centroid is taken again, up to ``iterations`` times, until the pixel stays (a mean
-    shift): the result depends only on that pixel, so a still dot gives exactly the same centre.
+    In a square window centred on the pixel nearest each point, the background is the plane fitted
+    to the window's border pixels (leaving out border pixels much darker than the border's median:
+    a neighbouring dot); darkness below it, less :data:`CENTROID_THRESHOLD` of the peak, weights a
+    centroid over the disc inside the border, without the pixels nearer to another marker than to
+    this one. The window moves to the new centre's pixel and the centroid is taken again, up to
+    ``iterations`` times, until the pixel stays (a mean shift): the result depends only on that
+    pixel (and ``others``), so a still dot gives exactly the same centre.
 
     Parameters
     ----------
@@ -199,6 +206,8 @@ def refine_markers(
         Start positions (x, y), pixels, within about one dot radius of the dot.
     radius_px : float or (n,) float64
         Expected dot radius; sets the window (one size for all: the largest).
+    others : (n, k, 2) float64, optional
+        Positions of each point's k nearest other markers, whose half of the window is ignored.
 
     Returns
     -------
@@ -212,7 +221,8 @@ def refine_markers(
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     n = len(pts)
     half = _window(float(np.max(radius_px)) if np.size(radius_px) else 1.0)
-    ox, oy, nd, plane, _ = _window_geometry(half)
+    ox, oy, nd, design, outer = _window_geometry(half)
+    nb = len(design)
     h, w = channel.shape
     flat_img = channel.reshape(-1)
     lin = oy.astype(np.int64) * w + ox.astype(np.int64)
@@ -226,9 +236,21 @@ def refine_markers(
         if len(todo) == 0:
             break
         vals = flat_img[(ci[todo, 1] * w + ci[todo, 0])[:, None] + lin[None]].astype(np.float32)
-        # einsum, not @: tiny products through a multi-threaded BLAS cost milliseconds on a busy machine
-        coef = np.einsum("mb,kb->mk", vals[:, nd:], plane)
+        bvals = vals[:, nd:]
+        med = np.partition(bvals, nb // 2, axis=1)[:, nb // 2 : nb // 2 + 1]
+        bw = (bvals >= med - BORDER_OUTLIER * (med - vals.min(axis=1, keepdims=True))).astype(np.float32)
+        # weighted least squares by einsum, not @: tiny products through a multi-threaded BLAS
+        # cost milliseconds on a busy machine
+        normal = np.einsum("mb,bk->mk", bw, outer).reshape(-1, 3, 3)
+        coef = np.linalg.solve(normal, np.einsum("mb,bi->mi", bw * bvals, design)[..., None])[..., 0]
         dark = coef[:, :1] + coef[:, 1:2] * dxd + coef[:, 2:3] * dyd - vals[:, :nd]
+        if others is not None:
+            rel = np.asarray(others, dtype=np.float32)[todo] - ci[todo, None, :].astype(np.float32)  # (m, k, 2)
+            half_sq = 0.5 * (rel**2).sum(-1)
+            for j in range(rel.shape[1]):
+                # pixel p is nearer to other o than to the centre when p . o > |o|^2 / 2
+                theirs = dxd * rel[:, j, :1] + dyd * rel[:, j, 1:] > half_sq[:, j : j + 1]
+                dark[theirs] = 0.0
         peak = dark.max(axis=1)
         wts = np.maximum(dark - CENTROID_THRESHOLD * peak[:, None], 0.0)
         sw = wts.sum(axis=1)

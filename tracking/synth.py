@@ -280,7 +280,7 @@ class DotFaceRenderer:
         w, h = self.size
         self.iod = float(np.linalg.norm(self.layout[fp_index("eye_outer_l")] - self.layout[fp_index("eye_outer_r")]))
         top = self.layout[:, 1].max() + 0.35 * self.iod
-        bottom = self.layout[:, 1].min() - 0.1 * self.iod
+        bottom = self.layout[:, 1].min() - 0.3 * self.iod  # room below the chin for the jaw to open
         self.centre = np.array([0.0, 0.5 * (top + bottom), 0.0])
         self.pixels_per_unit = face_height * h / (top - bottom)
         self.distance = camera_distance_iod * self.iod

@@ -148,6 +148,7 @@ class _Performer:
     min_gap_px: float  # smallest distance between two neutral markers
     retargeter: Retargeter
     neighbours: np.ndarray  # (m, m) Gaussian weights between neutral markers, zero diagonal
+    nearest: np.ndarray  # (m, k) indices of each marker's nearest other markers on the neutral
 
 
 class FaceTracker:
@@ -216,8 +217,9 @@ class FaceTracker:
         radius = det.radii[keep]
         pts = det.centers[keep]
         # iterate the centroid to its fixed point, so a still marker stays exactly still
+        nearest = _nearest_others(pts)
         for _ in range(10):
-            new, contrast, area = refine_markers(channel, pts, radius_px=radius)
+            new, contrast, area = refine_markers(channel, pts, radius_px=radius, others=pts[nearest])
             ok = np.all(np.isfinite(new), axis=1)
             done = np.array_equal(new[ok], pts[ok])
             pts = np.where(ok[:, None], new, pts)
@@ -225,8 +227,9 @@ class FaceTracker:
                 break
         if not ok.all():
             marker_fp, radius, pts, contrast, area = marker_fp[ok], radius[ok], pts[ok], contrast[ok], area[ok]
+            nearest = _nearest_others(pts)
         self.assignment = assignment
-        self._performer = self._performer_from(marker_fp, pts, radius, contrast, area, assignment)
+        self._performer = self._performer_from(marker_fp, pts, radius, contrast, area, assignment, nearest)
         self._want_neutral = False
         m = len(marker_fp)
         self._pos = pts.copy()
@@ -239,7 +242,7 @@ class FaceTracker:
         self._pose_filter = OneEuroFilter(smooth) if smooth else None
         return self._result(t, "neutral", np.zeros((len(FP_NAMES), 3)), self._pose)
 
-    def _performer_from(self, marker_fp, pts, radius, contrast, area, assignment: Assignment) -> _Performer:
+    def _performer_from(self, marker_fp, pts, radius, contrast, area, assignment: Assignment, nearest) -> _Performer:
         names = list(FP_NAMES)
         stable = np.isin(marker_fp, [names.index(n) for n in self.config.stable_fps])
         ref = stable if stable.sum() >= 2 else np.ones(len(marker_fp), bool)
@@ -259,7 +262,7 @@ class FaceTracker:
         retargeter = Retargeter(marker_fp, face, fp_face, target_iod=self.target_iod, unmarked=self.config.unmarked)
         return _Performer(
             marker_fp, radius, contrast, np.maximum(area, 1.0), origin, iod_px, model, stable, pivot,
-            _min_gap(pts) if len(pts) > 1 else iod_px, retargeter, _neighbour_weights(face),
+            _min_gap(pts) if len(pts) > 1 else iod_px, retargeter, _neighbour_weights(face), nearest,
         )
 
     # -- tracking ------------------------------------------------------------------------------
@@ -273,7 +276,9 @@ class FaceTracker:
         if len(idx):
             lk_frame = self._lk.prepare(gray)
             moved, ok, _ = self._lk.track(self._prev_lk, lk_frame, pos[idx])
-            refined, contrast, area = refine_markers(channel, moved, radius_px=perf.radius[idx])
+            est = np.where(found[:, None], pos, FAR)
+            est[idx] = moved
+            refined, contrast, area = refine_markers(channel, moved, radius_px=perf.radius[idx], others=est[perf.nearest[idx]])
             snap = np.linalg.norm(refined - moved, axis=1)
             good = ok & self._dot_ok(idx, contrast, area) & (snap <= cfg.max_snap_px)
             pos[idx[good]] = refined[good]
@@ -374,7 +379,8 @@ class FaceTracker:
             for j in np.argsort(np.where(plausible, d, np.inf)):
                 if not plausible[j]:
                     break
-                c, contrast, area = refine_markers(channel, cand[j][None], radius_px=r)
+                near = np.where(found[perf.nearest[i], None], pos[perf.nearest[i]], FAR)
+                c, contrast, area = refine_markers(channel, cand[j][None], radius_px=r, others=near[None])
                 if np.all(np.isfinite(c)) and self._dot_ok(np.array([i]), contrast, area)[0]:
                     pos[i] = c[0]
                     found[i] = True
@@ -426,6 +432,21 @@ def _neighbour_weights(face: np.ndarray) -> np.ndarray:
     g = np.exp(-d2 / (2 * NEIGHBOUR_SIGMA_IOD**2))
     np.fill_diagonal(g, 0.0)
     return g
+
+
+#: Neighbours whose side of a refinement window is masked: the two nearest cover a marker between
+#: two others on a lip line; a position this far off masks nothing.
+NEAREST_OTHERS = 2
+FAR = 1e7
+
+
+def _nearest_others(points: np.ndarray) -> np.ndarray:
+    """(m, k) indices of each point's k nearest other points (itself repeated when m <= k)."""
+    d = np.linalg.norm(points[:, None] - points[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    k = min(NEAREST_OTHERS, max(len(points) - 1, 0))
+    near = np.argsort(d, axis=1)[:, :k]
+    return near if k == NEAREST_OTHERS else np.hstack([near, np.repeat(np.arange(len(points))[:, None], NEAREST_OTHERS - k, 1)])
 
 
 def _min_gap(points: np.ndarray) -> float:

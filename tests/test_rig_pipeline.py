@@ -1,0 +1,164 @@
+"""End-to-end tests of ``rigging.pipeline.rig`` and ``easyrig rig`` on generated faces.
+
+Loose bounds: the benchmark (bench/rig_bench.py) holds the tight ones.
+"""
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from tools import makehuman
+
+pytestmark = pytest.mark.skipif(not makehuman.available(), reason="MakeHuman wheel not cached")
+
+#: Loose FP error bound (mean FP distance over the IOD) for the fixture faces.
+FP_ERROR_BOUND = 0.10
+
+
+@pytest.fixture(scope="module")
+def reference():
+    from rigging.pipeline import default_reference
+
+    return default_reference()
+
+
+@pytest.fixture(scope="module")
+def faces(reference):
+    from tools.evalfaces import fixture_faces
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return fixture_faces((0,), reference=reference)
+
+
+def _err(pred, true):
+    iod = np.linalg.norm(true[8] - true[9])
+    return float(np.linalg.norm(pred - true, axis=1).mean() / iod)
+
+
+def _mesh(v, f):
+    from rigging.mesh import Mesh
+
+    return Mesh(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64))
+
+
+def test_fixture_faces_fp_error_and_valid_rig(faces, reference):
+    from rigging.pipeline import rig
+
+    errs = []
+    for face in faces:
+        r = rig(_mesh(face.vertices, face.faces), reference)
+        errs.append(_err(r.rig.fp_positions, face.fp_true))
+        assert r.rig.vertices.shape == face.vertices.shape
+        np.testing.assert_array_equal(r.rig.vertices, face.vertices)  # vertex order and frame kept
+        np.testing.assert_allclose(r.rig.weights.sum(1), 1.0, atol=1e-9)
+        assert (r.rig.weights >= 0).all() and r.rig.joints.max() <= 30
+        for key in ("feature_points", "timings_s", "landmarks", "vertices", "triangles", "warnings"):
+            assert key in r.report
+        assert "total" in r.report["timings_s"] and r.report["landmarks"] > 10
+    assert np.median(errs) < FP_ERROR_BOUND, errs
+    assert max(errs) < 2 * FP_ERROR_BOUND, errs
+
+
+def test_paper_method_runs_and_is_reported(faces, reference):
+    from rigging.pipeline import rig
+
+    r = rig(_mesh(faces[0].vertices, faces[0].faces), reference, method="paper")
+    assert r.report["method"] == "paper" and r.report["projection"] == "spherical"
+    np.testing.assert_allclose(r.rig.weights.sum(1), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("angle_deg", [20.0])
+def test_turned_face_and_millimetres(faces, reference, angle_deg):
+    from rigging.pipeline import rig
+
+    face = faces[0]
+    a = np.radians(angle_deg)
+    rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    v = 1000.0 * face.vertices @ rot.T + np.array([300.0, -50.0, 20.0])
+    true = 1000.0 * face.fp_true @ rot.T + np.array([300.0, -50.0, 20.0])
+    r = rig(_mesh(v, face.faces), reference)
+    assert _err(r.rig.fp_positions, true) < 2 * FP_ERROR_BOUND
+    assert 10 < r.report["frame"]["rotation_deg"] < 30
+
+
+def test_holes_and_extra_parts(faces, reference):
+    import trimesh
+
+    from rigging.pipeline import rig
+    from rigging.rig import JOINT_NAMES
+
+    face = faces[0]
+    rng = np.random.default_rng(0)
+    keep = rng.random(len(face.faces)) > 0.03  # 3 % of the triangles missing, like a scan
+    f = face.faces[keep]
+    # An eyeball-like sphere behind the left eye: a separate part.
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.3 * face.iod_true)
+    centre = face.fp_true[8] * 0.5 + face.fp_true[6] * 0.5 - np.array([0, 0, 0.3 * face.iod_true])
+    v = np.vstack([face.vertices, ball.vertices + centre])
+    f = np.vstack([f, ball.faces + len(face.vertices)])
+    r = rig(_mesh(v, f), reference)
+    assert _err(r.rig.fp_positions, face.fp_true) < 2 * FP_ERROR_BOUND
+    part = np.arange(len(face.vertices), len(v))
+    j = r.rig.joints[part, 0]
+    assert (j == j[0]).all() and np.allclose(r.rig.weights[part, 0], 1.0)  # one joint, rigid
+    assert JOINT_NAMES[j[0]] not in ("eyelid_upper_l", "eyelid_lower_l")
+    assert r.report["rigid_parts"]
+
+
+def test_bad_input_raises_easyrig_error(reference):
+    from rigging.errors import EasyrigError
+    from rigging.pipeline import rig
+
+    with pytest.raises(EasyrigError, match="too few"):
+        rig(_mesh(np.random.default_rng(0).random((10, 3)), [[0, 1, 2]]), reference)
+    v = np.random.default_rng(0).random((200, 3))
+    v[0, 0] = np.nan
+    with pytest.raises(EasyrigError, match="NaN"):
+        rig(_mesh(v, np.arange(198 * 3).reshape(-1, 3) % 200), reference)
+    with pytest.raises(EasyrigError, match="method"):
+        rig(_mesh(v, [[0, 1, 2]] * 30), reference, method="magic")
+
+
+def test_cancel_and_progress(faces, reference):
+    from rigging.pipeline import Cancelled, rig
+
+    stages = []
+    with pytest.raises(Cancelled):
+        rig(_mesh(faces[0].vertices, faces[0].faces), reference,
+            progress=lambda s, x: stages.append((s, x)), cancel=lambda: len(stages) >= 2)
+    assert stages[0][0] == "frame" and all(0 <= x <= 1 for _, x in stages)
+
+
+def test_cli_rig_writes_rig_report_and_debug(tmp_path, faces):
+    from app.cli import main
+    from rigging.mesh import save_mesh
+    from rigging.rigfile import read_rig
+
+    face = faces[1]
+    src = tmp_path / "face.obj"
+    save_mesh((face.vertices, face.faces), src)
+    out, rep, dbg = tmp_path / "out.glb", tmp_path / "rep.json", tmp_path / "dbg"
+    assert main(["rig", str(src), "-o", str(out), "--report", str(rep), "--debug-dir", str(dbg), "-q"]) == 0
+    r = read_rig(out)
+    assert len(r.vertices) == len(face.vertices)
+    report = json.loads(rep.read_text())
+    assert set(report["feature_points"]) >= {"nose_tip", "chin"} and report["timings_s"]["total"] > 0
+    names = {p.name for p in dbg.iterdir()}
+    assert {"depth.png", "landmarks.png", "warped.png", "weights_nose_tip.png"} <= names
+    assert any(n.startswith("step_00_") for n in names)
+
+
+def test_cli_bad_input_exit_2_and_nothing_written(tmp_path, capsys):
+    from app.cli import main
+
+    bad = tmp_path / "bad.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    out = tmp_path / "out.glb"
+    assert main(["rig", str(bad), "-o", str(out), "-q"]) == 2
+    assert not out.exists()
+    err = capsys.readouterr().err
+    assert "bad.obj" in err and err.count("\n") == 1
