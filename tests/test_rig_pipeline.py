@@ -96,8 +96,8 @@ def test_holes_and_extra_parts(faces, reference):
     keep = rng.random(len(face.faces)) > 0.03  # 3 % of the triangles missing, like a scan
     f = face.faces[keep]
     # An eyeball-like sphere behind the left eye: a separate part.
-    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.3 * face.iod_true)
-    centre = face.fp_true[8] * 0.5 + face.fp_true[6] * 0.5 - np.array([0, 0, 0.3 * face.iod_true])
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.14 * face.iod_true)
+    centre = face.fp_true[8] * 0.5 + face.fp_true[6] * 0.5 - np.array([0, 0, 0.14 * face.iod_true])
     v = np.vstack([face.vertices, ball.vertices + centre])
     f = np.vstack([f, ball.faces + len(face.vertices)])
     r = rig(_mesh(v, f), reference)

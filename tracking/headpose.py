@@ -1,93 +1,148 @@
-"""Head motion from the stable markers: a weak-perspective (scaled orthographic) pose fit.
+"""Head motion from the stable markers, and expression as what head motion leaves unexplained.
 
-The performer's face model is the neutral frame's markers, in face units (x right, y up, IODs,
-origin at the neutral face centre) with depths from the target rig. Each frame, a rotation R,
-a scale s and an image translation t minimise sum_i w_i |s (R X_i)_xy + t - u_i|^2 over the
-stable markers (eye corners, nose: they move little with expression). Gauss-Newton on a rotation
-vector, started from the previous frame's pose; a frame that matches the neutral exactly gives
-exactly the identity. Expression is what the pose leaves: the residual, taken back into the
-head's frame (:func:`remove_head_motion`).
+Face units: x right, y up, in performer IODs, origin at the neutral face's centre. The camera
+looks down -Z from ``distance`` IODs in front of that origin (perspective; ``math.inf`` gives an
+orthographic camera, which cannot see motion in depth). The performer's face model is the neutral
+frame's markers lifted to 3D with the target rig's FP depths (:func:`lift_neutral`).
+
+Each frame a rotation R and translation T minimise ``sum_i w_i |pi(R X_i + T) - target_i|^2`` over
+the stable markers (eye corners, nose tip: they move least with expression), by Gauss-Newton on a
+rotation vector, started from the previous frame's pose. Targets are ``pi(X) + (observed -
+neutral)``, so a frame identical to the neutral gives exactly the identity and zero expression.
+Expression is the in-plane displacement, in the head's frame, that lands each marker on its
+target once moved with the head (:func:`remove_head_motion`).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 #: FPs whose markers define the head's motion: the eye corners and the nose tip move least with
-#: expression on MakeHuman's expression units; the nostrils join where fewer than 4 of those are seen.
+#: expression on MakeHuman's expression units.
 STABLE_FPS: tuple[str, ...] = ("eye_inner_l", "eye_inner_r", "eye_outer_l", "eye_outer_r", "nose_tip")
+
+#: Default camera distance, in IODs from the face: a webcam at 60 cm from a face with a 9 cm IOD.
+CAMERA_DISTANCE_IOD = 7.0
+
+#: Levenberg damping of the pose's normal equations, relative to their diagonal: keeps the
+#: orthographic case (depth unobservable) and a degenerate marker set solvable.
+DAMPING = 1e-9
 
 
 @dataclass(frozen=True)
 class HeadPose:
-    """Weak-perspective pose in face units: u = scale * (rotation @ X)[:2] + translation."""
+    """Rigid head motion in face units: a face point X moves to ``rotation @ X + translation``."""
 
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # (3, 3)
-    scale: float = 1.0
-    translation: np.ndarray = field(default_factory=lambda: np.zeros(2))  # (2,)
+    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,)
 
-    def project(self, model: np.ndarray) -> np.ndarray:
-        """(n, 2) image positions in face units of model points (n, 3)."""
-        return self.scale * (np.asarray(model) @ self.rotation.T)[:, :2] + self.translation
+
+def project(points: np.ndarray, distance: float) -> np.ndarray:
+    """(n, 2) image positions, face units, of camera-frame points (n, 3); the neutral origin maps to 0."""
+    p = np.asarray(points, dtype=np.float64)
+    if math.isinf(distance):
+        return p[:, :2].copy()
+    return p[:, :2] * (distance / (distance - p[:, 2]))[:, None]
+
+
+def _projection_jacobian(p: np.ndarray, distance: float) -> np.ndarray:
+    """(n, 2, 3) derivative of :func:`project` at camera-frame points p (n, 3)."""
+    a = np.zeros((len(p), 2, 3))
+    if math.isinf(distance):
+        a[:, 0, 0] = a[:, 1, 1] = 1.0
+        return a
+    f = distance / (distance - p[:, 2])
+    a[:, 0, 0] = a[:, 1, 1] = f
+    a[:, :, 2] = p[:, :2] * (f * f / distance)[:, None]
+    return a
+
+
+def lift_neutral(face: np.ndarray, depth: np.ndarray, distance: float) -> np.ndarray:
+    """(n, 3) model points whose projection is the neutral image positions ``face`` (n, 2)."""
+    z = np.asarray(depth, dtype=np.float64)
+    scale = 1.0 if math.isinf(distance) else (distance - z) / distance
+    return np.column_stack([np.asarray(face, dtype=np.float64) * np.reshape(scale, (-1, 1)), z])
+
+
+def pose_points(pose: HeadPose, model: np.ndarray) -> np.ndarray:
+    """(n, 3) camera-frame positions of model points moved by ``pose``."""
+    return np.asarray(model, dtype=np.float64) @ pose.rotation.T + pose.translation
 
 
 def fit_head_pose(
     model: np.ndarray,
-    observed: np.ndarray,
+    targets: np.ndarray,
     *,
+    distance: float = CAMERA_DISTANCE_IOD,
     weights: np.ndarray | None = None,
     initial: HeadPose | None = None,
     iterations: int = 10,
     tolerance: float = 1e-9,
 ) -> HeadPose:
-    """Weak-perspective pose mapping ``model`` (n, 3) onto ``observed`` (n, 2); n >= 4.
+    """The pose moving ``model`` (n, 3) so it projects onto ``targets`` (n, 2); n >= 3 seen.
 
-    Rows of ``observed`` that are NaN are ignored. ``weights`` (n,) default to 1.
+    Rows of ``targets`` that are NaN, or have zero weight, are ignored.
     """
     X = np.asarray(model, dtype=np.float64)
-    u = np.asarray(observed, dtype=np.float64)
+    u = np.asarray(targets, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 3 or u.shape != (len(X), 2):
-        raise ValueError(f"fit_head_pose expects model (n, 3) and observed (n, 2); got {X.shape} and {u.shape}")
-    w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=np.float64).copy()
+        raise ValueError(f"fit_head_pose expects model (n, 3) and targets (n, 2); got {X.shape} and {u.shape}")
+    w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=np.float64)
     ok = np.all(np.isfinite(u), axis=1) & (w > 0)
-    if ok.sum() < 4:
-        raise ValueError(f"fit_head_pose needs at least 4 observed points; got {int(ok.sum())}")
+    if ok.sum() < 3:
+        raise ValueError(f"fit_head_pose needs at least 3 seen points; got {int(ok.sum())}")
     X, u, w = X[ok], u[ok], w[ok]
     pose = initial or HeadPose()
-    R, log_s, t = pose.rotation.copy(), np.log(pose.scale), pose.translation.copy()
-    J = np.zeros((len(X), 2, 6))
-    J[:, 0, 4] = 1.0
-    J[:, 1, 5] = 1.0
+    R, T = pose.rotation.copy(), pose.translation.copy()
+    dP = np.zeros((len(X), 3, 6))
+    dP[:, 0, 3] = dP[:, 1, 4] = dP[:, 2, 5] = 1.0
     for _ in range(iterations):
-        s = np.exp(log_s)
         Y = X @ R.T
-        r = s * Y[:, :2] + t - u  # (n, 2)
-        # d(R X) = omega x (R X): x row (0, Yz, -Yy), y row (-Yz, 0, Yx); then d/dlog s, d/dt
-        J[:, 0, 1], J[:, 0, 2], J[:, 0, 3] = s * Y[:, 2], -s * Y[:, 1], s * Y[:, 0]
-        J[:, 1, 0], J[:, 1, 2], J[:, 1, 3] = -s * Y[:, 2], s * Y[:, 0], s * Y[:, 1]
-        # normal equations by einsum: tiny products through a threaded BLAS are slow when busy
-        a = np.einsum("n,nki,nkj->ij", w, J, J)
+        P = Y + T
+        r = project(P, distance) - u
+        # d(R X) = omega x Y = -[Y]x omega
+        dP[:, 0, 1], dP[:, 0, 2] = Y[:, 2], -Y[:, 1]
+        dP[:, 1, 0], dP[:, 1, 2] = -Y[:, 2], Y[:, 0]
+        dP[:, 2, 0], dP[:, 2, 1] = Y[:, 1], -Y[:, 0]
+        # einsum, not @: tiny products through a threaded BLAS are slow on a busy machine
+        J = np.einsum("nij,njk->nik", _projection_jacobian(P, distance), dP)
         b = np.einsum("n,nki,nk->i", w, J, r)
         if not np.any(b):
             break
+        a = np.einsum("n,nki,nkj->ij", w, J, J)
+        a[np.diag_indices(6)] *= 1.0 + DAMPING
+        a[np.diag_indices(6)] += DAMPING
         step = -np.linalg.solve(a, b)
         R = cv2.Rodrigues(step[:3])[0] @ R
-        log_s += step[3]
-        t = t + step[4:]
+        T = T + step[3:]
         if np.abs(step).max() < tolerance:
             break
-    return HeadPose(R, float(np.exp(log_s)), t)
+    return HeadPose(R, T)
 
 
-def remove_head_motion(pose: HeadPose, model: np.ndarray, observed: np.ndarray) -> np.ndarray:
-    """(n, 2) expression displacement of each point in the head's frame, face units (x right, y up).
+def remove_head_motion(
+    pose: HeadPose, model: np.ndarray, targets: np.ndarray, *, distance: float = CAMERA_DISTANCE_IOD, iterations: int = 3
+) -> np.ndarray:
+    """(n, 2) expression displacement of each model point in the head's frame, face units.
 
-    The residual ``observed - pose.project(model)`` is taken back through the pose's in-image
-    part, ``(s R[:2, :2])^-1``: the in-plane displacement that, moved with the head, lands the
-    point where it was seen (depth motion is not observable and taken as zero).
+    The in-plane displacement d (x right, y up; depth is not observable, taken as zero) such that
+    ``project(R (X + d) + T)`` lands on the target; Gauss-Newton from d = 0, exactly zero when the
+    head alone explains the target.
     """
-    residual = np.asarray(observed, dtype=np.float64) - pose.project(model)
-    a = pose.scale * pose.rotation[:2, :2]
-    return np.linalg.solve(a, residual.T).T
+    X = np.asarray(model, dtype=np.float64)
+    u = np.asarray(targets, dtype=np.float64)
+    R, T = pose.rotation, pose.translation
+    d = np.zeros((len(X), 2))
+    for _ in range(iterations):
+        P = (X + np.column_stack([d, np.zeros(len(X))])) @ R.T + T
+        r = u - project(P, distance)
+        if not np.any(r):
+            break
+        J = np.einsum("nij,jk->nik", _projection_jacobian(P, distance), R[:, :2])  # (n, 2, 2)
+        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+        d[:, 0] += (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
+        d[:, 1] += (J[:, 0, 0] * r[:, 1] - J[:, 1, 0] * r[:, 0]) / det
+    return d

@@ -23,7 +23,16 @@ import numpy as np
 
 from rigging.rig import FP_NAMES, fp_index
 from tracking.filters import OneEuroFilter, OneEuroParams
-from tracking.headpose import STABLE_FPS, HeadPose, fit_head_pose, remove_head_motion
+from tracking.headpose import (
+    CAMERA_DISTANCE_IOD,
+    STABLE_FPS,
+    HeadPose,
+    fit_head_pose,
+    lift_neutral,
+    pose_points,
+    project,
+    remove_head_motion,
+)
 from tracking.layout import GenericTarget, Target, validate_target
 from tracking.lk import LKParams, PyramidalLK
 from tracking.markers import (
@@ -37,10 +46,6 @@ from tracking.markers import (
     refine_markers,
 )
 from tracking.retarget import Retargeter
-
-#: Assumed camera distance, in IODs, to turn a change of face size into motion in depth: a webcam
-#: at 60 cm from a face with a 9 cm IOD.
-CAMERA_DISTANCE_IOD = 7.0
 
 #: Weight of an unstable marker in the head-pose fit when fewer than 4 stable ones are seen: enough
 #: to fix the pose, small enough that expression bends it little.
@@ -77,6 +82,9 @@ class TrackerConfig:
         Largest correction of the LK position by the dot's centroid; more means LK slid off the dot.
     search_radius_iod : float
         How far from its prediction a lost marker is looked for, in IODs.
+    camera_distance_iod : float
+        Camera distance from the face in IODs, for perspective in head-pose removal (``math.inf``:
+        orthographic).
     """
 
     lk: LKParams = LKParams()
@@ -92,6 +100,7 @@ class TrackerConfig:
     area_ratio: tuple[float, float] = (0.35, 2.5)
     max_snap_px: float = 2.0
     search_radius_iod: float = 0.15
+    camera_distance_iod: float = CAMERA_DISTANCE_IOD
 
 
 @dataclass
@@ -142,7 +151,9 @@ class _Performer:
     area: np.ndarray  # (m,) px
     origin_px: np.ndarray  # (2,)
     iod_px: float
-    model: np.ndarray  # (m, 3) face units
+    face0: np.ndarray  # (m, 2) neutral image positions, face units
+    model: np.ndarray  # (m, 3) neutral 3D positions, face units
+    proj0: np.ndarray  # (m, 2) projection of the model (face0 up to rounding)
     stable: np.ndarray  # (m,) bool
     pivot: np.ndarray  # (3,) target units: rig point under the face-units origin
     min_gap_px: float  # smallest distance between two neutral markers
@@ -255,13 +266,14 @@ class FaceTracker:
         origin = pts[ref].mean(0)
         z_ref = self.target_fps[marker_fp[ref], 2].mean()
         face = _to_face(pts, origin, iod_px)
-        model = np.column_stack([face, (self.target_fps[marker_fp, 2] - z_ref) / self.target_iod])
+        distance = self.config.camera_distance_iod
+        model = lift_neutral(face, (self.target_fps[marker_fp, 2] - z_ref) / self.target_iod, distance)
         pivot = self.target_fps[marker_fp[ref]].mean(0)
         fp_face = _to_face(assignment.layout_to_image.apply(frontal_layout(self.target_fps)), origin, iod_px)
         fp_face[marker_fp] = face
         retargeter = Retargeter(marker_fp, face, fp_face, target_iod=self.target_iod, unmarked=self.config.unmarked)
         return _Performer(
-            marker_fp, radius, contrast, np.maximum(area, 1.0), origin, iod_px, model, stable, pivot,
+            marker_fp, radius, contrast, np.maximum(area, 1.0), origin, iod_px, face, model, project(model, distance), stable, pivot,
             _min_gap(pts) if len(pts) > 1 else iod_px, retargeter, _neighbour_weights(face), nearest,
         )
 
