@@ -74,14 +74,13 @@ def _fit_pixel_warps(src_px: np.ndarray, tar_px: np.ndarray, *, smoothing: float
         return fwd, inv, inl & inl2
     # The paper taken literally: an interpolating thin-plate spline after every step (a
     # translation while fewer than three pairs exist).
-    from rigging.rbf import RBFWarp, Similarity
+    from rigging.rbf import RBFWarp
 
     if len(src_px) < 3:
         sh = (tar_px - src_px).mean(0)
         return (lambda x: x + sh), (lambda x: x - sh), np.ones(len(src_px), bool)
     f = RBFWarp(src_px, tar_px, kernel="tps", smoothing=smoothing)
     g = RBFWarp(tar_px, src_px, kernel="tps", smoothing=smoothing)
-    del Similarity
     return f, g, np.ones(len(src_px), bool)
 
 

@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import copy
 import functools
+import json
 from pathlib import Path
+
+import numpy as np
 
 from rigging.rig import Rig
 
@@ -30,3 +33,24 @@ def _cached() -> Rig:
 def load_reference() -> Rig:
     """A fresh copy of the reference rig (callers may modify it freely)."""
     return copy.deepcopy(_cached())
+
+
+#: FP motion of MakeHuman's 34 caucasian expression units on the reference (tools/build_reference.py).
+EXPRESSION_UNITS_PATH = REFERENCE_PATH.with_name("expression_units.json")
+
+
+@functools.lru_cache(maxsize=1)
+def _units() -> tuple[tuple[str, ...], np.ndarray]:
+    data = json.loads(EXPRESSION_UNITS_PATH.read_text())
+    names = tuple(data["expressions"])
+    return names, np.array([data["expressions"][n] for n in names], dtype=np.float64)
+
+
+def expression_units() -> tuple[tuple[str, ...], np.ndarray]:
+    """Names and (34, 30, 3) float64 FP displacements (metres) of MakeHuman's expression units.
+
+    Each is the motion of the reference's FP anchors under the unit at full strength; scale by a
+    target's IOD over the reference's to drive another face.
+    """
+    names, units = _units()
+    return names, units.copy()

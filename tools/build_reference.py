@@ -460,7 +460,30 @@ def main(argv: list[str] | None = None) -> int:
 
     write_rig(rig_, args.output)
     print(f"wrote {args.output}")
+    units_path = Path(args.output).with_name(UNITS_FILE)
+    write_fp_units(rig_, units_path)
+    print(f"wrote {units_path}")
     return 0
+
+
+#: The FP motion of MakeHuman's caucasian expression units on the reference, shipped beside the
+#: rig so that ``easyrig synth`` and the tracking benchmarks animate faces with no MakeHuman wheel.
+UNITS_FILE = "expression_units.json"
+
+
+def write_fp_units(rig_: Rig, path: Path) -> None:
+    """Write {unit name: (30, 3) FP displacement in metres} of the caucasian units as JSON."""
+    from rigging.fileio import atomic_write_bytes
+
+    names, disp = expression_units(rig_.vertex_ids, len(mh.base_mesh().vertices), ethnicities=("caucasian",))
+    fp = fp_displacements(disp, rig_.faces, rig_.fp_triangles, rig_.fp_barycentric)
+    data = {
+        "credit": CREDIT,
+        "units": "metres, reference rig frame",
+        "fp_names": list(FP_NAMES),
+        "expressions": {n.split("/", 1)[1]: np.round(f, 7).tolist() for n, f in zip(names, fp)},
+    }
+    atomic_write_bytes(path, json.dumps(data, indent=0).encode())
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Head motion from the stable markers, and expression as what head motion leaves unexplained.
 
 Face units: x right, y up, in performer IODs, origin at the neutral face's centre. The camera
-looks down -Z from ``distance`` IODs in front of that origin (perspective; ``math.inf`` gives an
+looks down -Z from ``distance`` IODs in front of that origin, its optical axis through the image
+centre, which lies at ``-offset`` from the face's origin (perspective; ``math.inf`` gives an
 orthographic camera, which cannot see motion in depth). The performer's face model is the neutral
 frame's markers lifted to 3D with the target rig's FP depths (:func:`lift_neutral`).
 
@@ -40,31 +41,38 @@ class HeadPose:
     translation: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,)
 
 
-def project(points: np.ndarray, distance: float) -> np.ndarray:
-    """(n, 2) image positions, face units, of camera-frame points (n, 3); the neutral origin maps to 0."""
+_NO_OFFSET = np.zeros(2)
+
+
+def project(points: np.ndarray, distance: float, offset: np.ndarray = _NO_OFFSET) -> np.ndarray:
+    """(n, 2) image positions, face units, of face-frame points (n, 3); the neutral origin maps to 0.
+
+    ``offset`` (2,) is the face origin's position relative to the image centre, face units.
+    """
     p = np.asarray(points, dtype=np.float64)
     if math.isinf(distance):
         return p[:, :2].copy()
-    return p[:, :2] * (distance / (distance - p[:, 2]))[:, None]
+    return (p[:, :2] + offset) * (distance / (distance - p[:, 2]))[:, None] - offset
 
 
-def _projection_jacobian(p: np.ndarray, distance: float) -> np.ndarray:
-    """(n, 2, 3) derivative of :func:`project` at camera-frame points p (n, 3)."""
+def _projection_jacobian(p: np.ndarray, distance: float, offset: np.ndarray) -> np.ndarray:
+    """(n, 2, 3) derivative of :func:`project` at face-frame points p (n, 3)."""
     a = np.zeros((len(p), 2, 3))
     if math.isinf(distance):
         a[:, 0, 0] = a[:, 1, 1] = 1.0
         return a
     f = distance / (distance - p[:, 2])
     a[:, 0, 0] = a[:, 1, 1] = f
-    a[:, :, 2] = p[:, :2] * (f * f / distance)[:, None]
+    a[:, :, 2] = (p[:, :2] + offset) * (f * f / distance)[:, None]
     return a
 
 
-def lift_neutral(face: np.ndarray, depth: np.ndarray, distance: float) -> np.ndarray:
-    """(n, 3) model points whose projection is the neutral image positions ``face`` (n, 2)."""
+def lift_neutral(face: np.ndarray, depth: np.ndarray, distance: float, offset: np.ndarray = _NO_OFFSET) -> np.ndarray:
+    """(n, 3) model points with depths ``depth`` (n,) that project onto ``face`` (n, 2)."""
     z = np.asarray(depth, dtype=np.float64)
     scale = 1.0 if math.isinf(distance) else (distance - z) / distance
-    return np.column_stack([np.asarray(face, dtype=np.float64) * np.reshape(scale, (-1, 1)), z])
+    xy = (np.asarray(face, dtype=np.float64) + offset) * np.reshape(scale, (-1, 1)) - offset
+    return np.column_stack([xy, z])
 
 
 def pose_points(pose: HeadPose, model: np.ndarray) -> np.ndarray:
@@ -77,10 +85,11 @@ def fit_head_pose(
     targets: np.ndarray,
     *,
     distance: float = CAMERA_DISTANCE_IOD,
+    offset: np.ndarray = _NO_OFFSET,
     weights: np.ndarray | None = None,
     initial: HeadPose | None = None,
     iterations: int = 10,
-    tolerance: float = 1e-9,
+    tolerance: float = 1e-8,
 ) -> HeadPose:
     """The pose moving ``model`` (n, 3) so it projects onto ``targets`` (n, 2); n >= 3 seen.
 
@@ -102,20 +111,19 @@ def fit_head_pose(
     for _ in range(iterations):
         Y = X @ R.T
         P = Y + T
-        r = project(P, distance) - u
+        r = project(P, distance, offset) - u
         # d(R X) = omega x Y = -[Y]x omega
         dP[:, 0, 1], dP[:, 0, 2] = Y[:, 2], -Y[:, 1]
         dP[:, 1, 0], dP[:, 1, 2] = -Y[:, 2], Y[:, 0]
         dP[:, 2, 0], dP[:, 2, 1] = Y[:, 1], -Y[:, 0]
         # einsum, not @: tiny products through a threaded BLAS are slow on a busy machine
-        J = np.einsum("nij,njk->nik", _projection_jacobian(P, distance), dP)
+        J = np.einsum("nij,njk->nik", _projection_jacobian(P, distance, offset), dP)
         b = np.einsum("n,nki,nk->i", w, J, r)
         if not np.any(b):
             break
         a = np.einsum("n,nki,nkj->ij", w, J, J)
-        a[np.diag_indices(6)] *= 1.0 + DAMPING
-        a[np.diag_indices(6)] += DAMPING
-        step = -np.linalg.solve(a, b)
+        a += np.diag(DAMPING * (np.diag(a) + 1.0))
+        step = -cv2.solve(a, b[:, None], flags=cv2.DECOMP_CHOLESKY)[1].ravel()  # no numpy.linalg overhead
         R = cv2.Rodrigues(step[:3])[0] @ R
         T = T + step[3:]
         if np.abs(step).max() < tolerance:
@@ -124,12 +132,19 @@ def fit_head_pose(
 
 
 def remove_head_motion(
-    pose: HeadPose, model: np.ndarray, targets: np.ndarray, *, distance: float = CAMERA_DISTANCE_IOD, iterations: int = 3
+    pose: HeadPose,
+    model: np.ndarray,
+    targets: np.ndarray,
+    *,
+    distance: float = CAMERA_DISTANCE_IOD,
+    offset: np.ndarray = _NO_OFFSET,
+    iterations: int = 2,
 ) -> np.ndarray:
     """(n, 2) expression displacement of each model point in the head's frame, face units.
 
     The in-plane displacement d (x right, y up; depth is not observable, taken as zero) such that
-    ``project(R (X + d) + T)`` lands on the target; Gauss-Newton from d = 0, exactly zero when the
+    ``project(R (X + d) + T)`` lands on the target; Gauss-Newton from d = 0 (the projection is
+    nearly linear over a marker's motion: two steps leave under 1e-4 IOD), exactly zero when the
     head alone explains the target.
     """
     X = np.asarray(model, dtype=np.float64)
@@ -138,10 +153,10 @@ def remove_head_motion(
     d = np.zeros((len(X), 2))
     for _ in range(iterations):
         P = (X + np.column_stack([d, np.zeros(len(X))])) @ R.T + T
-        r = u - project(P, distance)
+        r = u - project(P, distance, offset)
         if not np.any(r):
             break
-        J = np.einsum("nij,jk->nik", _projection_jacobian(P, distance), R[:, :2])  # (n, 2, 2)
+        J = np.einsum("nij,jk->nik", _projection_jacobian(P, distance, offset), R[:, :2])  # (n, 2, 2)
         det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
         d[:, 0] += (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
         d[:, 1] += (J[:, 0, 0] * r[:, 1] - J[:, 1, 0] * r[:, 0]) / det

@@ -37,6 +37,9 @@ CENTROID_THRESHOLD = 0.25
 #: is a neighbouring dot, not background, and is left out of the background plane.
 BORDER_OUTLIER = 0.25
 
+#: A detected blob fainter than this share of the median dot's contrast is not a marker.
+MIN_RELATIVE_CONTRAST = 0.65
+
 #: Detection binarises the top-hat at this share of its 99.7th percentile (the dots' darkness when
 #: dots cover at least 0.3 % of the image, as 20 dots of radius 3 px do at 640 x 480).
 DETECT_LEVEL = 0.5
@@ -141,6 +144,9 @@ def detect_markers(
         & (np.maximum(bw, bh) <= 2.0 * np.minimum(bw, bh) + 1)
         & (peak >= min_contrast)
     )
+    if keep.any():
+        # markers share one ink: a blob far fainter than the typical dot is texture or shadow
+        keep &= peak >= MIN_RELATIVE_CONTRAST * np.median(peak[keep])
     ids = np.flatnonzero(keep) + 1
     if len(ids) == 0:
         return Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0))

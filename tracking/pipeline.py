@@ -10,6 +10,7 @@ have ``"status": "searching"`` and zero offsets.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -38,14 +39,30 @@ def track_source(
     max_frames: int | None = None,
     progress: Callable[[str, float], None] | None = None,
     on_frame: Callable[[FrameResult], None] | None = None,
+    interruptible: bool = False,
 ) -> TrackRun:
-    """Run ``tracker`` over every frame of ``source``; gaps in frame indices become None entries."""
-    import time
+    """Run ``tracker`` over every frame of ``source``; gaps in frame indices become None entries.
 
+    With ``interruptible``, Ctrl-C (KeyboardInterrupt) ends the run and returns what was tracked
+    (live camera tracking ends that way).
+    """
     run = TrackRun(source.fps, source.size)
     start = time.perf_counter()
+    try:
+        _track_frames(source, tracker, run, max_frames=max_frames, progress=progress, on_frame=on_frame)
+    except KeyboardInterrupt:
+        if not interruptible:
+            raise
+        run.events.append(f"{source.name}: interrupted after {len(run.results)} frames")
+    run.seconds = time.perf_counter() - start
+    run.events = list(source.events) + run.events
+    return run
+
+
+def _track_frames(source, tracker, run, *, max_frames, progress, on_frame) -> None:
     expected = 0
     total = source.frame_count
+    shown = -1
     for frame in source:
         while expected < frame.index:
             run.results.append(None)
@@ -56,13 +73,11 @@ def track_source(
         run.size = (frame.image.shape[1], frame.image.shape[0])
         if on_frame is not None:
             on_frame(result)
-        if progress is not None and total:
-            progress("tracking", min(1.0, expected / total))
+        if progress is not None and total and (percent := min(100, 100 * expected // total)) != shown:
+            shown = percent  # a bar redrawn every frame would cost more than the tracking
+            progress("tracking", percent / 100)
         if max_frames is not None and expected >= max_frames:
             break
-    run.seconds = time.perf_counter() - start
-    run.events = list(source.events)
-    return run
 
 
 def _xy(p: np.ndarray) -> list[float] | None:

@@ -252,13 +252,15 @@ class DotFaceRenderer:
     size : (w, h)
     projection : "perspective" or "orthographic"
     face_height : float
-        Share of the image height the face (brow to chin) fills.
+        Share of the image height from the brows to the chin.
     camera_distance_iod : float
         Camera distance from the rig origin, IODs (perspective only).
     dot_radius_iod : float
         Marker dot radius, IODs (0.025 IOD: about 2.3 mm on a real face).
     seed : int
         Seeds the background and skin textures.
+    marked : (30,) bool, optional
+        Which FPs carry a dot (default all): fewer markers than FPs.
     """
 
     def __init__(
@@ -267,22 +269,25 @@ class DotFaceRenderer:
         size: tuple[int, int] = (640, 480),
         *,
         projection: str = "perspective",
-        face_height: float = 0.6,
+        face_height: float = 0.5,
         camera_distance_iod: float = 7.0,
         dot_radius_iod: float = 0.025,
         seed: int = 0,
+        marked: np.ndarray | None = None,
     ) -> None:
         if projection not in ("perspective", "orthographic"):
             raise ValueError(f"projection must be 'perspective' or 'orthographic'; got {projection!r}")
         self.layout = np.asarray(layout, dtype=np.float64)
         self.size = (int(size[0]), int(size[1]))
         self.projection = projection
+        self.marked = np.ones(len(FP_NAMES), bool) if marked is None else np.asarray(marked, dtype=bool)
         w, h = self.size
         self.iod = float(np.linalg.norm(self.layout[fp_index("eye_outer_l")] - self.layout[fp_index("eye_outer_r")]))
-        top = self.layout[:, 1].max() + 0.35 * self.iod
-        bottom = self.layout[:, 1].min() - 0.3 * self.iod  # room below the chin for the jaw to open
-        self.centre = np.array([0.0, 0.5 * (top + bottom), 0.0])
-        self.pixels_per_unit = face_height * h / (top - bottom)
+        brow, chin = self.layout[:, 1].max(), self.layout[:, 1].min()
+        self.centre = np.array([0.0, 0.5 * (brow + chin), 0.0])
+        self.pixels_per_unit = face_height * h / (brow - chin)
+        # skin well beyond the outer markers (forehead, temples, below the chin), as on a head
+        top, bottom = brow + 0.7 * self.iod, chin - 0.45 * self.iod
         self.distance = camera_distance_iod * self.iod
         self.dot_radius_px = dot_radius_iod * self.iod * self.pixels_per_unit
         rng = np.random.default_rng(seed)
@@ -295,9 +300,8 @@ class DotFaceRenderer:
         self._skin_image = np.clip(self._skin + 3.0 * skin_noise[..., None], 0, 255).astype(np.uint8)
         # face outline: an ellipse in a plane behind the eyes
         a = np.linspace(0, 2 * np.pi, 64, endpoint=False)
-        rx = 0.85 * self.iod
-        ry = 0.5 * (top - bottom) + 0.1 * self.iod
-        self._outline = np.column_stack([rx * np.cos(a), self.centre[1] + ry * np.sin(a), np.full_like(a, -0.3 * self.iod)])
+        rx, ry = 1.0 * self.iod, 0.5 * (top - bottom)
+        self._outline = np.column_stack([rx * np.cos(a), 0.5 * (top + bottom) + ry * np.sin(a), np.full_like(a, -0.3 * self.iod)])
         # normals for marker visibility: away from the head centre
         normals = self.layout - DEFAULT_HEAD_CENTRE * (self.iod / 0.09)
         self._normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
@@ -332,8 +336,8 @@ class DotFaceRenderer:
             img[y0:y1, x0:x1] = cv2.blendLinear(roi, self._skin_image[y0:y1, x0:x1], 1.0 - m, m)
         self._draw_features(img, markers)
         dark = np.array([40, 35, 30], dtype=np.float32)
-        _blend_discs(img, markers, self.dot_radius_px, dark, visible.astype(np.float32))
-        return img, markers, visible
+        _blend_discs(img, markers, self.dot_radius_px, dark, (visible & self.marked).astype(np.float32))
+        return img, markers, visible & self.marked
 
     def _draw_features(self, img: np.ndarray, markers: np.ndarray) -> None:
         """Faint eyes, brows and mouth, a few grey levels darker than the skin (not markers)."""

@@ -47,6 +47,10 @@ from tracking.markers import (
 )
 from tracking.retarget import Retargeter
 
+#: Gauss-Newton steps of the head pose per frame, from the previous frame's pose: the error falls
+#: quadratically, under 1e-9 IOD after three.
+POSE_ITERATIONS = 4
+
 #: Weight of an unstable marker in the head-pose fit when fewer than 4 stable ones are seen: enough
 #: to fix the pose, small enough that expression bends it little.
 UNSTABLE_POSE_WEIGHT = 0.25
@@ -71,7 +75,8 @@ class TrackerConfig:
     stable_fps : tuple of str
         FPs whose markers define head motion.
     smoothing : OneEuroParams or None
-        One Euro filter on FP offsets and head pose; None for raw output.
+        One Euro filter on the expression displacements (IODs) and the head pose (radians, IODs);
+        None for raw output. Markers are reported unsmoothed.
     unmarked : "rbf" or "still"
         How FPs without a marker move.
     min_contrast_ratio : float
@@ -94,7 +99,7 @@ class TrackerConfig:
     min_contrast: float = 20.0
     assignment: dict[str, np.ndarray] | None = None
     stable_fps: tuple[str, ...] = STABLE_FPS
-    smoothing: OneEuroParams | None = OneEuroParams(min_cutoff=3.0, beta=2.0, d_cutoff=1.0)
+    smoothing: OneEuroParams | None = OneEuroParams(min_cutoff=1.0, beta=50.0, d_cutoff=1.0)
     unmarked: str = "rbf"
     min_contrast_ratio: float = 0.45
     area_ratio: tuple[float, float] = (0.35, 2.5)
@@ -153,6 +158,7 @@ class _Performer:
     iod_px: float
     face0: np.ndarray  # (m, 2) neutral image positions, face units
     model: np.ndarray  # (m, 3) neutral 3D positions, face units
+    offset: np.ndarray  # (2,) face origin relative to the image centre, face units
     proj0: np.ndarray  # (m, 2) projection of the model (face0 up to rounding)
     stable: np.ndarray  # (m,) bool
     pivot: np.ndarray  # (3,) target units: rig point under the face-units origin
@@ -211,6 +217,7 @@ class FaceTracker:
     def _start(self, channel: np.ndarray, gray: np.ndarray, t: float) -> FrameResult:
         cfg = self.config
         det = detect_markers(channel, max_radius_px=cfg.max_marker_radius_px, min_contrast=cfg.min_contrast)
+        self._image_centre = np.array([channel.shape[1] / 2.0, channel.shape[0] / 2.0])
         self.last_detections = det
         try:
             if cfg.assignment is not None:
@@ -267,13 +274,14 @@ class FaceTracker:
         z_ref = self.target_fps[marker_fp[ref], 2].mean()
         face = _to_face(pts, origin, iod_px)
         distance = self.config.camera_distance_iod
-        model = lift_neutral(face, (self.target_fps[marker_fp, 2] - z_ref) / self.target_iod, distance)
+        offset = -_to_face(self._image_centre, origin, iod_px)
+        model = lift_neutral(face, (self.target_fps[marker_fp, 2] - z_ref) / self.target_iod, distance, offset)
         pivot = self.target_fps[marker_fp[ref]].mean(0)
         fp_face = _to_face(assignment.layout_to_image.apply(frontal_layout(self.target_fps)), origin, iod_px)
         fp_face[marker_fp] = face
         retargeter = Retargeter(marker_fp, face, fp_face, target_iod=self.target_iod, unmarked=self.config.unmarked)
         return _Performer(
-            marker_fp, radius, contrast, np.maximum(area, 1.0), origin, iod_px, face, model, project(model, distance), stable, pivot,
+            marker_fp, radius, contrast, np.maximum(area, 1.0), origin, iod_px, face, model, offset, project(model, distance, offset), stable, pivot,
             _min_gap(pts) if len(pts) > 1 else iod_px, retargeter, _neighbour_weights(face), nearest,
         )
 
@@ -290,7 +298,10 @@ class FaceTracker:
             moved, ok, _ = self._lk.track(self._prev_lk, lk_frame, pos[idx])
             est = np.where(found[:, None], pos, FAR)
             est[idx] = moved
-            refined, contrast, area = refine_markers(channel, moved, radius_px=perf.radius[idx], others=est[perf.nearest[idx]])
+            # one centroid pass: LK lands within a pixel, and the window holds the dot from there
+            refined, contrast, area = refine_markers(
+                channel, moved, radius_px=perf.radius[idx], others=est[perf.nearest[idx]], iterations=1
+            )
             snap = np.linalg.norm(refined - moved, axis=1)
             good = ok & self._dot_ok(idx, contrast, area) & (snap <= cfg.max_snap_px)
             pos[idx[good]] = refined[good]
@@ -306,11 +317,10 @@ class FaceTracker:
                 disp = self._displacements(pose, pos, new_found)
         self._pos, self._found, self._disp, self._pose = pos, new_found, disp, pose
         self._prev_lk = lk_frame if len(idx) else self._lk.prepare(gray)
-        offsets = perf.retargeter(disp)
         if self._offset_filter is not None:
-            offsets = self._offset_filter(offsets, t)
+            disp = self._offset_filter(disp, t)
             pose = _smooth_pose(self._pose_filter, pose, t)
-        return self._result(t, "tracking", offsets, pose)
+        return self._result(t, "tracking", perf.retargeter(disp), pose)
 
     def _displacements(self, pose: HeadPose, pos: np.ndarray, found: np.ndarray) -> np.ndarray:
         """(m, 2) expression displacements, face units: measured for found markers; for lost ones
@@ -319,8 +329,10 @@ class FaceTracker:
         perf = self._performer
         disp = self._disp.copy()
         if found.any():
-            face = _to_face(pos[found], perf.origin_px, perf.iod_px)
-            disp[found] = remove_head_motion(pose, perf.model[found], face)
+            targets = self._targets(pos[found], found)
+            disp[found] = remove_head_motion(
+                pose, perf.model[found], targets, distance=self.config.camera_distance_iod, offset=perf.offset
+            )
         lost = ~found
         both = found & self._found
         if lost.any() and both.any():
@@ -344,9 +356,24 @@ class FaceTracker:
         if (perf.stable & found).sum() < 4:
             weights = np.where(perf.stable, 1.0, UNSTABLE_POSE_WEIGHT)
         weights = weights * found
-        face = _to_face(pos, perf.origin_px, perf.iod_px)
+        targets = np.full((len(pos), 2), np.nan)
+        targets[found] = self._targets(pos[found], found)
         model = perf.model + np.column_stack([self._disp, np.zeros(len(self._disp))]) * (~perf.stable)[:, None]
-        return fit_head_pose(model, np.where(found[:, None], face, np.nan), weights=weights, initial=self._pose)
+        return fit_head_pose(
+            model, targets, distance=self.config.camera_distance_iod, offset=perf.offset, weights=weights,
+            initial=self._pose, iterations=POSE_ITERATIONS,
+        )
+
+    def _targets(self, px: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """Where the model's projection must go: its neutral projection plus the image motion since
+        the neutral (so a still marker's target is exactly its neutral projection)."""
+        perf = self._performer
+        return perf.proj0[which] + (_to_face(px, perf.origin_px, perf.iod_px) - perf.face0[which])
+
+    def _to_pixels(self, targets: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`_targets`."""
+        perf = self._performer
+        return _from_face(targets - perf.proj0[which] + perf.face0[which], perf.origin_px, perf.iod_px)
 
     def _search(
         self, channel: np.ndarray, pos: np.ndarray, found: np.ndarray, lost: np.ndarray, pose: HeadPose, disp: np.ndarray
@@ -358,9 +385,9 @@ class FaceTracker:
         """
         perf, cfg = self._performer, self.config
         model = perf.model[lost] + np.column_stack([disp[lost], np.zeros(len(lost))])
-        pred = _from_face(pose.project(model), perf.origin_px, perf.iod_px)
+        pred = self._to_pixels(project(pose_points(pose, model), cfg.camera_distance_iod, perf.offset), lost)
         h, w = channel.shape
-        reach = int(np.ceil(cfg.search_radius_iod * perf.iod_px * pose.scale))
+        reach = int(np.ceil(cfg.search_radius_iod * perf.iod_px))
         others = pos[found]
         anchors = np.vstack([others, pred])
         owner = np.concatenate([np.full(len(others), -1), np.arange(len(lost))])
@@ -413,12 +440,8 @@ class FaceTracker:
         marked[perf.marker_fp] = True
         found[perf.marker_fp] = self._found
         markers[perf.marker_fp[self._found]] = self._pos[self._found]
-        # root joint: rotate about the pivot, move by the face centre's image motion and depth
-        s = pose.scale
-        d = np.zeros(3)
-        d[:2] = pose.translation / s * self.target_iod
-        d[2] = CAMERA_DISTANCE_IOD * self.target_iod * (1.0 - 1.0 / s)
-        translation = perf.pivot - pose.rotation @ perf.pivot + d
+        # root joint: rotate about the rig point under the face-units origin, then translate
+        translation = perf.pivot - pose.rotation @ perf.pivot + pose.translation * self.target_iod
         return FrameResult(t, status, markers, marked, found, offsets, pose.rotation.copy(), translation)
 
 
@@ -468,11 +491,8 @@ def _min_gap(points: np.ndarray) -> float:
 
 
 def _smooth_pose(filt: OneEuroFilter, pose: HeadPose, t: float) -> HeadPose:
-    """The pose through a One Euro filter on (rotation vector, log scale, translation)."""
+    """The pose through a One Euro filter on (rotation vector, translation)."""
     rvec = cv2.Rodrigues(pose.rotation)[0].ravel()
-    v = filt(np.concatenate([rvec, [np.log(pose.scale)], pose.translation]), t)
-    if np.array_equal(v[:3], rvec):
-        rot = pose.rotation
-    else:
-        rot = cv2.Rodrigues(v[:3])[0]
-    return HeadPose(rot, float(np.exp(v[3])), v[4:6])
+    v = filt(np.concatenate([rvec, pose.translation]), t)
+    rot = pose.rotation if np.array_equal(v[:3], rvec) else cv2.Rodrigues(v[:3])[0]
+    return HeadPose(rot, v[3:])

@@ -1,0 +1,89 @@
+"""Marker detection, sub-pixel refinement and automatic assignment to FPs."""
+import cv2
+import numpy as np
+import pytest
+
+from rigging.rig import FP_NAMES
+from tracking.layout import DEFAULT_FP_LAYOUT
+from tracking.markers import MarkerError, assign_markers, detect_markers, load_assignment, refine_markers
+from tracking.synth import DotFaceRenderer
+
+
+@pytest.fixture(scope="module")
+def neutral():
+    render = DotFaceRenderer(DEFAULT_FP_LAYOUT, (480, 360), seed=3)
+    image, markers, _ = render(np.zeros((30, 3)), np.eye(3), np.zeros(3))
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), markers, render.dot_radius_px
+
+
+def _match(found, truth):
+    d = np.linalg.norm(found[:, None] - truth[None], axis=2)
+    return d.min(axis=1), d.argmin(axis=1)
+
+
+def test_detects_every_dot_to_a_twentieth_of_a_pixel(neutral):
+    gray, truth, _ = neutral
+    det = detect_markers(gray)
+    err, which = _match(det.centers, truth)
+    assert len(det) == 30 and len(set(which)) == 30
+    assert err.max() < 0.05
+
+
+def test_detection_survives_uneven_light(neutral):
+    gray, truth, _ = neutral
+    h, w = gray.shape
+    ramp = np.linspace(0.45, 1.25, w)[None, :] * np.linspace(1.1, 0.8, h)[:, None]
+    dim = np.clip(gray * ramp, 0, 255).astype(np.uint8)
+    det = detect_markers(dim)
+    # every dot found (stray background blobs are the assignment's to drop)
+    to_truth = np.linalg.norm(truth[:, None] - det.centers[None], axis=2).min(axis=1)
+    assert to_truth.max() < 0.1
+
+
+def test_refinement_recovers_subpixel_disc_centres():
+    rng = np.random.default_rng(1)
+    centres = rng.uniform(20, 80, (20, 2))
+    yy, xx = np.mgrid[:100, :100]
+    errs = []
+    for cx, cy in centres:
+        img = np.full((100, 100), 200.0)
+        cover = np.clip(3.0 + 0.5 - np.hypot(xx - cx, yy - cy), 0, 1)
+        img = (img * (1 - cover) + 40 * cover).astype(np.uint8)
+        start = np.array([[cx, cy]]) + rng.uniform(-1.5, 1.5, 2)
+        c, contrast, _ = refine_markers(img, start, radius_px=3.0)
+        errs.append(np.linalg.norm(c[0] - (cx, cy)))
+        assert contrast[0] > 100
+    assert max(errs) < 0.03
+
+
+def test_refinement_is_exactly_repeatable(neutral):
+    gray, truth, r = neutral
+    a, _, _ = refine_markers(gray, truth + 0.2, radius_px=r)
+    b, _, _ = refine_markers(gray, truth - 0.1, radius_px=r)
+    assert np.array_equal(a, b)
+
+
+def test_assignment_is_automatic_and_allows_missing_markers(neutral):
+    _, truth, _ = neutral
+    rng = np.random.default_rng(2)
+    keep = np.sort(rng.choice(30, 22, replace=False))
+    order = rng.permutation(len(keep))
+    pts = truth[keep][order] + rng.normal(0, 0.3, (len(keep), 2))
+    a = assign_markers(pts, DEFAULT_FP_LAYOUT)
+    assert np.array_equal(a.marker_fp, keep[order])
+
+
+def test_too_few_markers_is_a_marker_error():
+    with pytest.raises(MarkerError, match="at least 4"):
+        assign_markers(np.zeros((3, 2)), DEFAULT_FP_LAYOUT)
+
+
+def test_assignment_file_errors_name_the_file(tmp_path):
+    p = tmp_path / "a.json"
+    p.write_text('{"markers": {"nose_tip": [1, 2], "nosetip": [3, 4]}}')
+    with pytest.raises(MarkerError, match=r"a\.json: unknown FP 'nosetip'"):
+        load_assignment(p)
+    p.write_text('{"markers": {"nose_tip": [1, 2]}}')
+    assert load_assignment(p)["nose_tip"].tolist() == [1.0, 2.0]
+    with pytest.raises(MarkerError, match="not found"):
+        load_assignment(tmp_path / "missing.json")

@@ -1,0 +1,94 @@
+"""The tracker on synthetic videos with exact truth (tracking.synth, no GL)."""
+import numpy as np
+import pytest
+
+from rigging.rig import FP_NAMES, fp_index
+from tracking.layout import DEFAULT_FP_LAYOUT, DEFAULT_TARGET_IOD, GenericTarget
+from tracking.synth import DotFaceRenderer, SynthConfig, make_scene
+from tracking.tracker import FaceTracker, TrackerConfig
+
+SIZE = (480, 360)
+
+
+def _run(config, *, tracker_config=TrackerConfig(smoothing=None), target=None, marked=None):
+    render = DotFaceRenderer(DEFAULT_FP_LAYOUT, config.size, seed=config.seed, marked=marked)
+    frames = list(make_scene(config, render_frame=render).frames())
+    tracker = FaceTracker(target, config=tracker_config)
+    return frames, [tracker.process(f.image, f.t) for f in frames]
+
+
+def _fp_error(frames, results, scale=1.0):
+    true = np.array([f.fp_offsets for f in frames])[:, :, :2] * scale
+    got = np.array([r.fp_offsets for r in results])[:, :, :2]
+    span = np.linalg.norm(true.max(0) - true.min(0), axis=1)
+    moving = span > 1e-9
+    return np.median(np.linalg.norm(got - true, axis=2)[:, moving] / span[moving])
+
+
+@pytest.fixture(scope="module")
+def clean_run():
+    return _run(SynthConfig(size=SIZE, frames=60, seed=11, nuisances=frozenset()))
+
+
+def test_known_motion_is_recovered(clean_run):
+    frames, results = clean_run
+    assert results[0].status == "neutral" and results[0].marked.all()
+    err = np.linalg.norm(np.array([r.markers for r in results]) - np.array([f.markers for f in frames]), axis=2)
+    assert np.isfinite(err).all()
+    assert err.mean() < 0.15 and np.percentile(err, 95) < 0.4
+    assert _fp_error(frames, results) < 0.05
+
+
+def test_zero_motion_gives_exactly_zero_offsets():
+    render = DotFaceRenderer(DEFAULT_FP_LAYOUT, SIZE, seed=2)
+    image, _, _ = render(np.zeros((30, 3)), np.eye(3), np.zeros(3))
+    tracker = FaceTracker()  # default smoothing on: it must keep zero exactly too
+    results = [tracker.process(image.copy(), i / 30) for i in range(8)]
+    assert all(not np.any(r.fp_offsets) for r in results)
+    assert all(np.array_equal(r.head_rotation, np.eye(3)) for r in results)
+    assert all(r.found.all() for r in results)
+
+
+def test_head_rotation_alone_gives_near_zero_offsets():
+    frames, results = _run(SynthConfig(size=SIZE, frames=60, seed=5, nuisances=frozenset(), expression_gain=0.0))
+    offsets = np.array([r.fp_offsets for r in results])
+    assert not np.any([f.fp_offsets for f in frames])
+    # the head turns by up to 12 degrees: a marker moves by up to ~0.2 IOD
+    assert np.abs(offsets).max() < 0.01 * DEFAULT_TARGET_IOD
+    angles = [np.degrees(np.arccos(np.clip((np.trace(f.head_rotation) - 1) / 2, -1, 1))) for f in frames]
+    got = [np.degrees(np.arccos(np.clip((np.trace(r.head_rotation) - 1) / 2, -1, 1))) for r in results]
+    assert max(angles) > 5 and np.abs(np.array(got) - angles).max() < 0.5
+
+
+def test_occluded_markers_are_flagged_and_found_again():
+    frames, results = _run(
+        SynthConfig(size=SIZE, frames=75, seed=3, nuisances=frozenset({"occlusion", "noise"}), occlusions=4)
+    )
+    visible = np.array([f.visible for f in frames])
+    found = np.array([r.found for r in results])
+    err = np.linalg.norm(np.array([r.markers for r in results]) - np.array([f.markers for f in frames]), axis=2)
+    events = 0
+    for j in range(30):
+        for i in np.flatnonzero(~visible[1:, j] & visible[:-1, j]) + 1:  # hidden from frame i
+            end = i + np.argmax(visible[i:, j])  # visible again at frame end
+            if end == i:
+                continue
+            events += 1
+            assert not found[i + 1 : end, j].any() or np.nanmax(err[i + 1 : end, j]) < 3
+            assert np.any(err[end : end + 6, j] <= 1.0), f"{FP_NAMES[j]} not found again after frame {end}"
+    assert events >= 3
+    assert (~found[visible]).mean() < 0.02
+
+
+def test_fewer_markers_than_fps_and_a_bigger_target():
+    marked = np.ones(30, bool)
+    marked[[fp_index(n) for n in ("cheek_l", "cheek_r", "lip_upper_l", "lip_lower_r", "jaw_l")]] = False
+    config = SynthConfig(size=SIZE, frames=45, seed=8, nuisances=frozenset())
+    frames, results = _run(config, target=GenericTarget(scale=2.0), marked=marked)
+    assert np.array_equal(results[0].marked, marked)
+    assert np.isnan(results[-1].markers[~marked]).all()
+    got = np.array([r.fp_offsets for r in results])
+    true = np.array([f.fp_offsets for f in frames]) * 2.0
+    err = np.linalg.norm(got[:, marked, :2] - true[:, marked, :2], axis=2)
+    assert err.max() < 0.05 * 2.0 * DEFAULT_TARGET_IOD
+    assert np.any(got[:, ~marked])  # unmarked FPs follow their neighbours
