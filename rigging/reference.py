@@ -35,6 +35,10 @@ def load_reference() -> Rig:
     return copy.deepcopy(_cached())
 
 
+#: The built-in sample face (a MakeHuman variant, CC0; tools/build_sample.py) and its true FPs.
+SAMPLE_PATH = REFERENCE_PATH.with_name("sample_face.obj")
+SAMPLE_TRUTH_PATH = REFERENCE_PATH.with_name("sample_face_truth.json")
+
 #: FP motion of MakeHuman's 34 caucasian expression units on the reference (tools/build_reference.py).
 EXPRESSION_UNITS_PATH = REFERENCE_PATH.with_name("expression_units.json")
 
