@@ -119,13 +119,9 @@ def _ref_cache(ref: Rig, depth_fn, image_size) -> _RefCache:
 
 
 def default_reference() -> Rig:
-    """The built-in reference rig (:mod:`rigging.reference`); the provisional hm08 head until it exists."""
-    try:
-        from rigging.reference import load_reference
-    except ImportError:
-        from rigging.devref import provisional_reference
+    """The built-in reference rig (:mod:`rigging.reference`)."""
+    from rigging.reference import load_reference
 
-        return provisional_reference()
     return load_reference()
 
 

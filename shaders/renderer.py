@@ -51,6 +51,12 @@ LABEL_PIXELS = 13
 #: Most labels the label program's anchor array holds (``MAX_LABELS`` in ``labels.vert``).
 MAX_LABELS = 64
 
+#: Most painted marker dots the skin program holds (``MAX_MARKERS`` in ``shade.frag``): one per FP.
+MAX_MARKERS = 32
+
+#: Ink of painted marker dots (linear RGB): a near-black face paint.
+MARKER_COLOR = (0.02, 0.02, 0.025)
+
 
 @dataclass
 class DrawOptions:
@@ -70,6 +76,14 @@ class DrawOptions:
         Clear colour; None keeps what the framebuffer holds (for compositing).
     rim_strength : float
         Strength of the rim light of the skin shading.
+    marker_radius : float
+        Radius, rig units on the rest surface, of the ink dots painted on the skin at the FPs'
+        rest positions (``surface="skin"`` only); 0 paints none. They deform, foreshorten and
+        hide with the skin: a marked face for tracking tests.
+    marker_fps : tuple of str, optional
+        FPs that carry a dot (default all).
+    marker_color : (3,) float
+        Ink colour, linear RGB.
     """
 
     surface: str | None = "skin"
@@ -82,6 +96,9 @@ class DrawOptions:
     wire_color: tuple[float, float, float, float] = (0.05, 0.05, 0.06, 1.0)
     point_color: tuple[float, float, float, float] = (1.0, 0.85, 0.1, 1.0)
     point_size: float = 9.0
+    marker_radius: float = 0.0
+    marker_fps: tuple[str, ...] | None = None
+    marker_color: tuple[float, float, float] = MARKER_COLOR
 
 
 class OffscreenTarget:
@@ -215,7 +232,7 @@ class RigRenderer:
 
     def __init__(self, ctx: moderngl.Context) -> None:
         self.ctx = ctx
-        defines = {"MAX_JOINTS": MAX_JOINTS, "MAX_LABELS": MAX_LABELS}
+        defines = {"MAX_JOINTS": MAX_JOINTS, "MAX_LABELS": MAX_LABELS, "MAX_MARKERS": MAX_MARKERS}
         self._programs = {
             name: load_program(ctx, name, defines=defines)
             for name in ("skin", "face_normals", "vertex_normals", "shade", "heatmap", "depth_view",
@@ -304,6 +321,7 @@ class RigRenderer:
                 (b["normals"], "3f", "in_normal"),
                 (b["uv"], "2f", "in_uv"),
                 (b["heat"], "f", "in_heat"),
+                (b["rest"], "3f", "in_rest"),
             ], index_buffer=b["faces"], index_element_size=4, skip_errors=True)
         self._vaos["wireframe"] = ctx.vertex_array(
             p["wireframe"], [(b["skinned"], "3f", "in_position")], index_buffer=b["edges"], index_element_size=4
@@ -478,6 +496,7 @@ class RigRenderer:
             if self._texture is not None:
                 self._texture.use(0)
                 program["albedo"].value = 0
+            self._set_markers(program, options, rig)
         elif name == "heatmap":
             self._upload_heat(options.heatmap_fp, rig)
         else:
@@ -485,6 +504,20 @@ class RigRenderer:
             radius = float(np.linalg.norm(rig.vertices - rig.vertices.mean(axis=0), axis=1).max())
             program["depth_range"].value = (max(float(distance - radius), 0.0), float(distance))
         self._vaos[name].render(moderngl.TRIANGLES)
+
+    def _set_markers(self, program: moderngl.Program, options: DrawOptions, rig: Rig) -> None:
+        names = FP_NAMES if options.marker_fps is None else tuple(options.marker_fps)
+        if options.marker_radius <= 0 or not names:
+            program["n_markers"].value = 0
+            return
+        if len(names) > MAX_MARKERS:
+            raise ValueError(f"at most {MAX_MARKERS} marker dots; got {len(names)}")
+        rest = np.zeros((MAX_MARKERS, 3), dtype=np.float32)
+        rest[: len(names)] = rig.fp_positions[[fp_index(n) for n in names]]
+        program["n_markers"].value = len(names)
+        program["marker_rest"].write(rest.tobytes())
+        program["marker_radius"].value = float(options.marker_radius)
+        program["marker_color"].value = tuple(float(c) for c in options.marker_color)
 
     def _upload_heat(self, fp_name: str, rig: Rig) -> None:
         if fp_name == self._heat_fp:

@@ -2,15 +2,26 @@
 // Skin material: wrapped Lambert (a cheap stand-in for light bleeding under the skin), a broad
 // Blinn-Phong sheen, a cool fill light, a sky/ground ambient and a soft rim light.
 // Lights are fixed in view space so the face stays lit however the camera orbits.
+// Marker dots (n_markers > 0) are ink painted on the skin: discs of marker_radius about each
+// marker's rest position, measured on the rest surface, so they stretch, foreshorten and hide
+// with the skin; the rim is anti-aliased over one pixel.
+#ifndef MAX_MARKERS
+#define MAX_MARKERS 32
+#endif
 uniform vec3 base_color;
 uniform bool use_texture;
 uniform sampler2D albedo;
 uniform float rim_strength;
+uniform int n_markers;
+uniform vec3 marker_rest[MAX_MARKERS];
+uniform float marker_radius;
+uniform vec3 marker_color;
 
 in vec3 v_view_position;
 in vec3 v_view_normal;
 in vec2 v_uv;
 in float v_heat;
+in vec3 v_rest_position;
 
 out vec4 frag_color;
 
@@ -32,6 +43,13 @@ void main() {
         n = -n;
     }
     vec3 albedo_color = use_texture ? texture(albedo, v_uv).rgb : base_color;
+    float ink = 0.0;
+    for (int k = 0; k < n_markers; ++k) {
+        float d = distance(v_rest_position, marker_rest[k]);
+        float pixel = max(fwidth(d), 1e-12);
+        ink = max(ink, clamp((marker_radius - d) / pixel + 0.5, 0.0, 1.0));
+    }
+    albedo_color = mix(albedo_color, marker_color, ink);
 
     float nk = dot(n, KEY_DIR);
     float wrapped = max((nk + WRAP) / (1.0 + WRAP), 0.0);
@@ -41,7 +59,7 @@ void main() {
     vec3 ambient = mix(GROUND, SKY, 0.5 + 0.5 * n.y);
 
     vec3 h = normalize(KEY_DIR + v);
-    float spec = SPECULAR * pow(max(dot(n, h), 0.0), SHININESS) * step(0.0, nk);
+    float spec = (1.0 - ink) * SPECULAR * pow(max(dot(n, h), 0.0), SHININESS) * step(0.0, nk);
 
     float rim = rim_strength * pow(1.0 - max(dot(n, v), 0.0), 3.0);
 
