@@ -8,7 +8,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("rig", help="rig a face mesh by transfer from the reference rig",
                        description="Rig a face mesh (OBJ, PLY, STL, OFF, GLB/glTF) automatically: feature points "
                                    "and skin weights transferred from the reference rig (Dutreve et al. 2010).")
-    p.add_argument("target", metavar="TARGET", help="face mesh to rig")
+    p.add_argument("target", metavar="TARGET", nargs="?", help="face mesh to rig")
+    p.add_argument("--sample", action="store_true",
+                   help="rig the built-in sample face (a MakeHuman variant, CC0) instead of TARGET")
     p.add_argument("-o", "--output", required=True, metavar="OUT.glb", help="rig file to write (glTF binary)")
     p.add_argument("--reference", metavar="REF.glb", help="reference rig (default: the built-in one)")
     p.add_argument("--report", metavar="REPORT.json", help="write a JSON report (FPs, timings, warnings)")
@@ -30,6 +32,12 @@ def run(args: argparse.Namespace) -> int:
     from rigging.rigfile import read_rig, write_rig
 
     t0 = time.perf_counter()
+    if args.sample == (args.target is not None):
+        raise EasyrigError("give either a TARGET mesh or --sample (the built-in sample face)")
+    if args.sample:
+        from rigging.reference import SAMPLE_PATH
+
+        args.target = str(SAMPLE_PATH)
     out = Path(args.output)
     if out.suffix.lower() != ".glb":
         raise EasyrigError(f"{out}: the rig is written as glTF binary; name the output *.glb")

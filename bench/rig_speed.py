@@ -1,0 +1,119 @@
+"""Speed of ``easyrig rig`` per stage at about 1k, 12k, 50k and 200k triangles, on one core.
+
+    OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 python -m bench.rig_speed [--repeat 3] [--sizes 1k 12k]
+    python -m bench.rig_speed --profile 12k     # cProfile of one rig() call, top functions
+
+Prints the best-of-N wall time of each stage (the report's ``timings_s``), the process (CPU) time of
+the whole call, and a baseline measured in the same run: the time to write the mesh as OBJ and load it
+back (:func:`rigging.mesh.load_mesh`), so that a slower or busier machine shows as a larger baseline
+rather than as a slower pipeline. Targets (issue 3): total <= 0.5 s at 12k and <= 4 s at 200k.
+The first ``rig()`` call of the process also builds the reference caches; its time is printed apart.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rigging.mesh import Mesh, load_mesh, save_mesh
+from rigging.pipeline import default_reference, rig
+
+STAGES = ("frame", "depth", "landmarks", "refine", "fps", "dense", "weights", "total")
+SIZES = {"1k": 1000, "12k": 12000, "50k": 50000, "200k": 200000}
+
+#: Generated meshes are kept here between runs (building the 200k one takes a while).
+CACHE_DIR = Path(tempfile.gettempdir()) / "easyrig_rig_speed"
+
+
+def speed_meshes(ref, seed: int = 1000, names=tuple(SIZES)) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """An evaluation face decimated or subdivided to each size: name -> (vertices, faces)."""
+    CACHE_DIR.mkdir(exist_ok=True)
+    out = {}
+    missing = []
+    for name in names:
+        p = CACHE_DIR / f"seed{seed}_{name}.npz"
+        if p.exists():
+            z = np.load(p)
+            out[name] = (z["v"], z["f"])
+        else:
+            missing.append(name)
+    if missing:
+        from tools import remesh
+        from tools.evalfaces import make_face
+
+        face = make_face(seed, ref)
+        v0, f0 = face.vertices, face.faces
+        v1, f1, _ = remesh.subdivide_midpoint(v0, f0)
+        for name in missing:
+            n = SIZES[name]
+            v, f = v0, f0
+            while len(f) < n:
+                v, f, _ = remesh.subdivide_midpoint(v, f)
+            if len(f) > n:
+                v, f = remesh.decimate(v, f, n)
+            np.savez(CACHE_DIR / f"seed{seed}_{name}.npz", v=v, f=f)
+            out[name] = (v, f)
+    return {n: out[n] for n in names}
+
+
+def io_baseline(v: np.ndarray, f: np.ndarray, repeat: int) -> float:
+    """Best-of-``repeat`` seconds to write the mesh as OBJ and load it back."""
+    best = np.inf
+    with tempfile.TemporaryDirectory() as d:
+        p = os.path.join(d, "mesh.obj")
+        for _ in range(repeat):
+            t = time.perf_counter()
+            save_mesh(Mesh(v, f), p)
+            load_mesh(p)
+            best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--profile", choices=list(SIZES), help="cProfile one rig() call at this size instead")
+    ap.add_argument("--top", type=int, default=30)
+    args = ap.parse_args(argv)
+    ref = default_reference()
+    meshes = speed_meshes(ref, args.seed, args.sizes if not args.profile else [args.profile])
+    t = time.perf_counter()
+    rig(Mesh(*meshes[next(iter(meshes))]), ref)
+    first = time.perf_counter() - t
+    if args.profile:
+        import cProfile
+        import pstats
+
+        mesh = Mesh(*meshes[args.profile])
+        pr = cProfile.Profile()
+        pr.enable()
+        rig(mesh, ref)
+        pr.disable()
+        pstats.Stats(pr).sort_stats("cumulative").print_stats(args.top)
+        pstats.Stats(pr).sort_stats("tottime").print_stats(args.top)
+        return 0
+    print(f"first call (builds the reference caches): {first:.3f} s; then best of {args.repeat}:")
+    print(f"{'size':<6} {'tris':>7} " + " ".join(f"{s:>9}" for s in STAGES) + f" {'cpu':>7} {'io base':>8} {'ratio':>6}")
+    for name, (v, f) in meshes.items():
+        mesh = Mesh(v, f)
+        best, cpu = None, np.inf
+        for _ in range(args.repeat):
+            c = time.process_time()
+            r = rig(mesh, ref)
+            cpu = min(cpu, time.process_time() - c)
+            if best is None or r.report["timings_s"]["total"] < best["total"]:
+                best = r.report["timings_s"]
+        base = io_baseline(v, f, args.repeat)
+        print(f"{name:<6} {len(f):>7} " + " ".join(f"{best.get(s, 0.0):>9.3f}" for s in STAGES)
+              + f" {cpu:>7.3f} {base:>8.3f} {best['total'] / base:>6.1f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
