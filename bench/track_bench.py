@@ -28,6 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from app.commands.synth import ACTIVE_UNITS, make_renderer
 from rigging.rig import FP_NAMES
 from tracking.pipeline import track_source
 from tracking.sources import FileSource
@@ -36,17 +37,23 @@ from tracking.tracker import FaceTracker
 
 ALL = frozenset(NUISANCES)
 
-#: (seed, nuisances, extra config) of the accuracy videos: seeds far from the tests' and the
-#: developers' (0-20).
+#: (renderer, seed, nuisances, extra config) of the accuracy videos: seeds far from the tests' and
+#: the developers' (0-20). "gl": the reference rig rendered offscreen; "dots": the 2D dot face on
+#: the reference's FPs. Both animated by MakeHuman's expression units, as ``easyrig synth`` does.
 ACCURACY_VIDEOS = (
-    (1001, ALL, {}),
-    (1002, ALL, {}),
-    (1003, frozenset({"light", "noise"}), {}),
-    (1004, frozenset({"blur", "compression", "occlusion"}), {}),
-    (1005, frozenset({"noise", "occlusion"}), {"occlusions": 6}),
-    (1006, ALL, {"head_rotation_deg": 18.0}),
-    (1007, ALL, {"head_shift_iod": 0.5}),
+    ("dots", 1001, ALL, {}),
+    ("dots", 1002, ALL, {}),
+    ("dots", 1003, frozenset({"light", "noise"}), {}),
+    ("dots", 1005, frozenset({"noise", "occlusion"}), {"occlusions": 6}),
+    ("dots", 1006, ALL, {"head_rotation_deg": 18.0}),
+    ("gl", 1011, ALL, {}),
+    ("gl", 1012, frozenset({"light", "noise", "occlusion"}), {"head_shift_iod": 0.5}),
+    ("gl", 1013, frozenset({"blur", "compression", "occlusion"}), {"head_rotation_deg": 18.0}),
 )
+
+#: An FP whose true motion spans less than this (IODs) over a video is left out of the FP offset
+#: error, whose denominator is that span: 0.005 IOD is 0.4 mm, a pixel's fifth at 640 x 480.
+MIN_SPAN_IOD = 0.005
 
 SPEED_SIZES = ((640, 480), (1280, 720))
 
@@ -62,11 +69,14 @@ def _truth_arrays(truth: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return markers, visible, offsets
 
 
-def evaluate(truth: dict, results: list) -> dict:
-    """METRICS.md tracking metrics of one video."""
+def evaluate(truth: dict, results: list, *, target_iod: float | None = None) -> dict:
+    """METRICS.md tracking metrics of one video; offsets compared in IODs when ``target_iod`` (the
+    tracked rig's) differs from the truth's."""
     true_m, visible, true_o = _truth_arrays(truth)
     got_m = np.array([r.markers if r is not None else np.full((30, 2), np.nan) for r in results])
     got_o = np.array([r.fp_offsets if r is not None else np.zeros((30, 3)) for r in results])
+    if target_iod is not None:
+        got_o = got_o * (truth["iod"] / target_iod)
     err = np.linalg.norm(got_m - true_m, axis=2)
     seen = visible & np.isfinite(err)
     e = err[seen]
@@ -82,7 +92,7 @@ def evaluate(truth: dict, results: list) -> dict:
             window = err[end : end + 6, j]
             found += bool(np.any(window[np.isfinite(window)] <= 1.0))
     span = np.linalg.norm(true_o[:, :, :2].max(0) - true_o[:, :, :2].min(0), axis=1)
-    moving = span > 1e-9
+    moving = span > MIN_SPAN_IOD * truth["iod"]
     fp = np.linalg.norm(got_o[:, moving, :2] - true_o[:, moving, :2], axis=2) / span[moving]
     return {
         "mean": float(e.mean()), "p95": float(np.percentile(e, 95)), "coverage": float(seen.sum() / visible.sum()),
@@ -119,19 +129,26 @@ def main(argv: list[str] | None = None) -> int:
         folder = Path(args.keep or tmp)
         folder.mkdir(parents=True, exist_ok=True)
         rows, all_err, all_fp, events, found = [], [], [], 0, 0
-        for seed, nuisances, extra in ACCURACY_VIDEOS:
-            video = folder / f"acc_{seed}.mp4"
-            truth = synthesize(video, SynthConfig(frames=args.frames, seed=seed, nuisances=nuisances, **extra))
+        for kind, seed, nuisances, extra in ACCURACY_VIDEOS:
+            video = folder / f"acc_{kind}_{seed}.mp4"
+            config = SynthConfig(frames=args.frames, seed=seed, nuisances=nuisances, active_units=ACTIVE_UNITS, **extra)
+            render, units = make_renderer(kind, config.size, seed=seed)
+            truth = synthesize(video, config, render_frame=render, units=units)
+            if hasattr(render, "release"):
+                render.release()
+            tracker = FaceTracker()
             with FileSource(video) as source:
-                run = track_source(source, FaceTracker())
-            m = evaluate(truth, run.results)
-            rows.append((seed, ",".join(sorted(nuisances)) + "".join(f" {k}={v}" for k, v in extra.items()), m))
+                run = track_source(source, tracker)
+            m = evaluate(truth, run.results, target_iod=tracker.target_iod)
+            desc = f"{kind:<4} " + ",".join(sorted(nuisances)) + "".join(f" {k}={v}" for k, v in extra.items())
+            rows.append((seed, desc, m))
             all_err.append(m["errors"])
             all_fp.append(m["fp_all"])
             events += m["events"]
             found += m["found"]
 
-        print(f"Tracking accuracy: {len(rows)} synthetic videos, 640x480, {args.frames} frames, MPEG-4 (mp4v)")
+        print(f"Tracking accuracy: {len(rows)} synthetic videos, 640x480, {args.frames} frames, MPEG-4 (mp4v), "
+              "MakeHuman expression units, tracked onto the reference rig")
         print(f"{'seed':>5}  {'nuisances':<44} {'mean px':>8} {'p95 px':>7} {'cover':>6} {'found':>7} {'FP err':>7}")
         for seed, desc, m in rows:
             print(f"{seed:>5}  {desc:<44} {m['mean']:8.3f} {m['p95']:7.3f} {m['coverage']:6.3f} "
@@ -147,7 +164,9 @@ def main(argv: list[str] | None = None) -> int:
         speeds = []
         for size in SPEED_SIZES:
             video = folder / f"speed_{size[0]}x{size[1]}.mp4"
-            synthesize(video, SynthConfig(size=size, frames=args.frames, seed=2000 + size[0]))
+            config = SynthConfig(size=size, frames=args.frames, seed=2000 + size[0], active_units=ACTIVE_UNITS)
+            render, units = make_renderer("dots", size, seed=config.seed)
+            synthesize(video, config, render_frame=render, units=units)
             speeds.append((size, speed(video)))
         print()
         print("Speed, one core, decode + track + retarget, best of 3")

@@ -45,8 +45,12 @@ class DenseMatch:
 
 def crop_to_face(vertices: np.ndarray, landmarks: np.ndarray, iod: float, *, radius_iod: float = CROP_IOD
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """(inside (n,) bool, distance to the nearest landmark over the IOD (n,))."""
-    d, _ = cKDTree(landmarks).query(vertices)
+    """(inside (n,) bool, distance to the nearest landmark over the IOD (n,)).
+
+    Distances are exact up to ``radius_iod``; beyond it they read inf (outside the crop, where only
+    "outside" matters).
+    """
+    d, _ = cKDTree(landmarks).query(vertices, distance_upper_bound=radius_iod * iod)
     d = d / iod
     return d < radius_iod, d
 
@@ -115,7 +119,95 @@ class SphericalProjector:
         return tri, point, hit
 
 
-def project_closest(locator: SurfaceLocator, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest point on the source: (triangle (k,), point (k, 3))."""
+def project_closest(locator, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest point on the source: (triangle (k,), point (k, 3)).
+
+    ``locator``: a :class:`ClosestProjector` (fast) or a :class:`rigging.geometry.SurfaceLocator`.
+    """
+    if isinstance(locator, ClosestProjector):
+        return locator.project(points)
     cl, tri, _, _ = locator.query(points)
     return tri, cl
+
+
+_PROJECTORS: dict[int, tuple] = {}
+
+
+def closest_projector(vertices: np.ndarray, faces: np.ndarray) -> "ClosestProjector":
+    """A :class:`ClosestProjector` of the source mesh, built once per (vertices, faces) pair."""
+    key = (id(vertices), id(faces))
+    hit = _PROJECTORS.get(key)
+    if hit is not None and hit[0] is vertices and hit[1] is faces:
+        return hit[2]
+    if len(_PROJECTORS) > 4:
+        _PROJECTORS.clear()
+    proj = ClosestProjector(vertices, faces)
+    _PROJECTORS[key] = (vertices, faces, proj)
+    return proj
+
+
+#: Barycentric sample points inside every source triangle of :class:`ClosestProjector` (the
+#: centroid and one point towards each corner): each sample belongs to one triangle.
+_SAMPLE_BARY = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
+
+
+class ClosestProjector:
+    """(Nearly) closest point on a fixed source mesh, fast for many queries.
+
+    A query takes the triangle of its nearest sample (points inside every triangle) and that
+    triangle's edge neighbours (4 candidates) and returns the closest point among them. Where the
+    exact closest triangle is another one around a vertex, the point returned lies on an edge next
+    to it (off by a fraction of a triangle): harmless for weight transfer, whose correspondences are
+    only as good as the registration.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        self.v = np.asarray(vertices, dtype=np.float64)
+        self.f = np.asarray(faces, dtype=np.int64)
+        pts = np.einsum("sk,mkd->msd", _SAMPLE_BARY, self.v[self.f]).reshape(-1, 3)
+        self.sample_tri = np.repeat(np.arange(len(self.f)), len(_SAMPLE_BARY))
+        self.tree = cKDTree(pts)
+        self.cand = _edge_neighbours(self.f)  # (m, 4)
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(k, 3) -> (triangle (k,), closest point (k, 3))."""
+        from rigging.geometry import closest_point_on_triangles
+
+        p = np.asarray(points, dtype=np.float64)
+        if len(p) == 0:
+            return np.zeros(0, np.int64), np.zeros((0, 3))
+        _, si = self.tree.query(p)
+        cand = self.cand[self.sample_tri[si]]  # (k, 4)
+        m = cand.shape[1]
+        f = self.f[cand.ravel()]
+        pp = np.repeat(p, m, axis=0)
+        cl, _ = closest_point_on_triangles(pp, self.v[f[:, 0]], self.v[f[:, 1]], self.v[f[:, 2]])
+        d = ((cl - pp) ** 2).sum(1).reshape(len(p), m)
+        best = np.argmin(d, axis=1)
+        rows = np.arange(len(p)) * m + best
+        return cand[np.arange(len(p)), best], cl[rows]
+
+
+def _edge_neighbours(faces: np.ndarray) -> np.ndarray:
+    """(m, 4): each triangle, then the triangles across its three edges (itself where none)."""
+    f = np.asarray(faces, dtype=np.int64)
+    m = len(f)
+    n = int(f.max()) + 1 if m else 0
+    e = np.sort(np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1), axis=2)  # (m, 3, 2)
+    key = (e[..., 0] * n + e[..., 1]).ravel()
+    owner = np.repeat(np.arange(m), 3)
+    order = np.argsort(key, kind="stable")
+    ks, os_ = key[order], owner[order]
+    out = np.repeat(np.arange(m)[:, None], 4, axis=1)
+    same = ks[1:] == ks[:-1]
+    a, b = os_[:-1][same], os_[1:][same]  # pairs sharing an edge
+    # Each triangle has at most 3 neighbours (non-manifold edges: the first ones).
+    src = np.r_[a, b]
+    dst = np.r_[b, a]
+    o = np.argsort(src, kind="stable")
+    src, dst = src[o], dst[o]
+    start = np.searchsorted(src, np.arange(m))
+    rank = np.arange(len(src)) - start[src]
+    ok = rank < 3
+    out[src[ok], 1 + rank[ok]] = dst[ok]
+    return out

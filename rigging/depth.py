@@ -62,11 +62,13 @@ def rasterize_depth(
     u = (v[:, 0] - xmin) / dx - 0.5
     r = (ymax - v[:, 1]) / dy - 0.5
     z = v[:, 2]
-    tu, tr, tz = u[f], r[f], z[f]  # (m, 3)
-    c0 = np.ceil(tu.min(1)).astype(np.int64)
-    c1 = np.floor(tu.max(1)).astype(np.int64)
-    r0 = np.ceil(tr.min(1)).astype(np.int64)
-    r1 = np.floor(tr.max(1)).astype(np.int64)
+    # Per-corner columns (reductions over an axis of length 3 are slow in numpy).
+    u0, u1, u2 = u[f[:, 0]], u[f[:, 1]], u[f[:, 2]]
+    q0, q1, q2 = r[f[:, 0]], r[f[:, 1]], r[f[:, 2]]
+    c0 = np.ceil(np.minimum(np.minimum(u0, u1), u2)).astype(np.int64)
+    c1 = np.floor(np.maximum(np.maximum(u0, u1), u2)).astype(np.int64)
+    r0 = np.ceil(np.minimum(np.minimum(q0, q1), q2)).astype(np.int64)
+    r1 = np.floor(np.maximum(np.maximum(q0, q1), q2)).astype(np.int64)
     np.maximum(c0, 0, out=c0)
     np.minimum(c1, w - 1, out=c1)
     np.maximum(r0, 0, out=r0)
@@ -74,10 +76,15 @@ def rasterize_depth(
     nc = c1 - c0 + 1
     nr = r1 - r0 + 1
     # Signed double area in (u, r); skip triangles seen edge-on or covering no pixel centre.
-    area = (tu[:, 1] - tu[:, 0]) * (tr[:, 2] - tr[:, 0]) - (tu[:, 2] - tu[:, 0]) * (tr[:, 1] - tr[:, 0])
+    area = (u1 - u0) * (q2 - q0) - (u2 - u0) * (q1 - q0)
     ok = (nc > 0) & (nr > 0) & (np.abs(area) > 1e-12) & np.isfinite(area)
     tris = np.flatnonzero(ok)
     counts = (nc * nr)[tris]
+    tu = np.column_stack([u0[tris], u1[tris], u2[tris]])  # only the triangles that cover pixels
+    tr = np.column_stack([q0[tris], q1[tris], q2[tris]])
+    tz = z[f[tris]]
+    c0, r0, nc, area = c0[tris], r0[tris], nc[tris], area[tris]
+    tris_local = np.arange(len(tris))
     # Process triangles in chunks whose candidate-pixel total stays bounded.
     csum = np.cumsum(counts)
     start = 0
@@ -85,9 +92,11 @@ def rasterize_depth(
         base = csum[start - 1] if start else 0
         stop = int(np.searchsorted(csum, base + _CHUNK_PIXELS, side="right"))
         stop = max(stop, start + 1)
-        _raster_chunk(tris[start:stop], counts[start:stop], c0, r0, nc, tu, tr, tz, area, w, depth, tri_id)
+        _raster_chunk(tris_local[start:stop], counts[start:stop], c0, r0, nc, tu, tr, tz, area, w, depth, tri_id)
         start = stop
-    depth[tri_id < 0] = np.nan
+    seen = tri_id >= 0
+    tri_id[seen] = tris[tri_id[seen]]  # local -> mesh triangle index
+    depth[~seen] = np.nan
     return depth.reshape(h, w), tri_id.reshape(h, w)
 
 
@@ -113,12 +122,11 @@ def _raster_chunk(tris, counts, c0, r0, nc, tu, tr, tz, area, w, depth, tri_id) 
     t = t[inside]
     zz = b0[inside] * tz[t, 0] + b1[inside] * tz[t, 1] + b2[inside] * tz[t, 2]
     pix = pr[inside] * w + pc[inside]
-    # Keep the largest z per pixel.
-    order = np.argsort(zz, kind="stable")
-    pix, zz, t = pix[order], zz[order], t[order]
-    # np.unique on the reversed order finds each pixel's last, i.e. front-most, hit.
-    _, first_rev = np.unique(pix[::-1], return_index=True)
-    front = len(pix) - 1 - first_rev
+    # Keep the largest z per pixel (ties: the last hit, i.e. the highest triangle index, wins), and
+    # only where it is in front of what earlier chunks drew. Linear time: no sort.
+    zmax = np.full(len(depth), -np.inf)
+    np.maximum.at(zmax, pix, zz)
+    front = zz == zmax[pix]
     pix, zz, t = pix[front], zz[front], t[front]
     better = zz > depth[pix]
     depth[pix[better]] = zz[better]

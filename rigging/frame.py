@@ -13,11 +13,10 @@ head with a neck differently from a face-only mesh. Here the frame comes from th
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
-from scipy.signal import fftconvolve
+from scipy import fft, ndimage
 from scipy.spatial import cKDTree
 
 from rigging.depth import DepthFn, DepthImage, render_depth
@@ -50,6 +49,7 @@ class FaceTemplate:
     iod_px: float          # IOD in template pixels
     iod: float             # reference IOD
     px: float              # template pixel size (reference units)
+    scaled: dict = field(default_factory=dict, repr=False, compare=False)  # (k, h, w) -> _ScaledTemplate
 
 
 def face_box(fp: np.ndarray, iod: float) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -73,52 +73,79 @@ def make_template(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
 class _MaskedNCC:
     """Masked normalised cross-correlation (Padfield 2012) of one image against many templates.
 
-    The image's transforms are computed once; each template costs a few FFTs. ``scores`` gives,
+    The image's transforms are computed once per transform size; each template costs a few inverse
+    FFTs (its own transforms come from ``template_fft``, which a caller may cache). ``scores`` gives,
     for every placement of the template's centre on the image, the NCC over the pixels both masks
     keep, and how many those are.
     """
 
-    def __init__(self, channels: list[np.ndarray], mask: np.ndarray, max_template: tuple[int, int]) -> None:
-        from scipy import fft
+    def __init__(self, channels: list[np.ndarray], mask: np.ndarray) -> None:
+        self.mask = mask.astype(np.float64)
+        self.channels = [np.where(mask, c, 0.0) for c in channels]
+        self.h, self.w = mask.shape
+        self._image_fft: dict[tuple[int, int], tuple] = {}
 
-        self.fft = fft
-        h, w = mask.shape
-        self.shape = (fft.next_fast_len(h + max_template[0]), fft.next_fast_len(w + max_template[1]))
-        m = mask.astype(np.float64)
-        self.h, self.w = h, w
-        self.f_m = fft.rfft2(m, self.shape)
-        self.f_i = [fft.rfft2(np.where(mask, c, 0.0), self.shape) for c in channels]
-        self.f_ii = [fft.rfft2(np.where(mask, c * c, 0.0), self.shape) for c in channels]
+    def fft_shape(self, template_shape: tuple[int, int]) -> tuple[int, int]:
+        """The smallest fast transform size that keeps every placement of a template's centre on the
+        image free of wrap-around: image size plus half the template (the full linear correlation,
+        image plus template, is not needed since only centres on the image are scored)."""
+        return tuple(fft.next_fast_len(max(t, n + (t + 1) // 2 + 1))
+                     for n, t in zip((self.h, self.w), template_shape))
 
-    def scores(self, templates: list[np.ndarray], tmask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        fft = self.fft
-        th, tw = tmask.shape
-        flip = (slice(None, None, -1), slice(None, None, -1))
-        tm = tmask.astype(np.float64)[flip]
-        f_tm = fft.rfft2(tm, self.shape)
+    def _image(self, shape: tuple[int, int]) -> tuple:
+        cached = self._image_fft.get(shape)
+        if cached is None:
+            stack = np.stack([self.mask] + self.channels + [c * c for c in self.channels])
+            f = fft.rfft2(stack, shape)  # one call for all: (1 + 2 channels, ...)
+            k = len(self.channels)
+            cached = (f[0], list(f[1:1 + k]), list(f[1 + k:]))
+            self._image_fft[shape] = cached
+        return cached
+
+    def scores(self, tfft: "_TemplateFFT") -> tuple[np.ndarray, np.ndarray]:
+        shape = tfft.shape
+        f_m, f_is, f_iis = self._image(shape)
+        r0, c0 = tfft.template_shape[0] // 2, tfft.template_shape[1] // 2
+        h, w = self.h, self.w
 
         def back(f):
-            full = fft.irfft2(f, self.shape)
-            r0, c0 = th // 2, tw // 2
-            return full[r0:r0 + self.h, c0:c0 + self.w]
+            return fft.irfft2(f, shape)[r0:r0 + h, c0:c0 + w]
 
-        n = back(self.f_m * f_tm)
+        f_tm = tfft.f_tm
+        n = back(f_m * f_tm)
         n_safe = np.maximum(n, 1.0)
         total = np.zeros_like(n)
-        for t, f_i, f_ii in zip(templates, self.f_i, self.f_ii):
-            tt = np.where(tmask, t, 0.0)[flip]
-            f_t = fft.rfft2(tt, self.shape)
-            f_tt = fft.rfft2(tt * tt, self.shape)
+        for f_t, f_tt, f_i, f_ii in zip(tfft.f_t, tfft.f_tt, f_is, f_iis):
             si = back(f_i * f_tm)
             sii = back(f_ii * f_tm)
-            st = back(self.f_m * f_t)
-            stt = back(self.f_m * f_tt)
+            st = back(f_m * f_t)
+            stt = back(f_m * f_tt)
             sit = back(f_i * f_t)
             num = sit - si * st / n_safe
             var_i = np.maximum(sii - si * si / n_safe, 0.0)
             var_t = np.maximum(stt - st * st / n_safe, 0.0)
             total += num / np.sqrt(var_i * var_t + 1e-30)
-        return total / len(templates), n
+        return total / len(tfft.f_t), n
+
+
+@dataclass
+class _TemplateFFT:
+    """Transforms of one scaled template (flipped, masked) at one transform size."""
+
+    shape: tuple[int, int]
+    template_shape: tuple[int, int]
+    f_tm: np.ndarray
+    f_t: list
+    f_tt: list
+
+
+def template_fft(templates: list[np.ndarray], tmask: np.ndarray, shape: tuple[int, int]) -> _TemplateFFT:
+    """The template-side transforms :meth:`_MaskedNCC.scores` needs."""
+    flip = (slice(None, None, -1), slice(None, None, -1))
+    tm = tmask.astype(np.float64)[flip]
+    tts = [np.where(tmask, t, 0.0)[flip] for t in templates]
+    return _TemplateFFT(shape=tuple(shape), template_shape=tmask.shape, f_tm=fft.rfft2(tm, shape),
+                        f_t=[fft.rfft2(tt, shape) for tt in tts], f_tt=[fft.rfft2(tt * tt, shape) for tt in tts])
 
 
 def _gradients(depth: np.ndarray, mask: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
@@ -150,7 +177,6 @@ def locate_face(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
     The match runs on depth gradients: NCC removes each channel's mean, so a face turned up to
     about 20 degrees (a constant extra slope) still matches its frontal template.
     """
-    from skimage.transform import resize
 
     v = np.asarray(vertices, dtype=np.float64)
     lo = v[:, :2].min(0)
@@ -161,29 +187,53 @@ def locate_face(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
     img = render_depth(v, faces, bounds, (SEARCH_PIXELS, SEARCH_PIXELS), depth_fn=depth_fn)
     pt = ext / SEARCH_PIXELS
     chans, imask = _gradients(img.depth / pt, img.mask)
-    kmax = SEARCH_IOD_PX.max() / template.iod_px
-    tmax = (int(template.depth.shape[0] * kmax) + 2, int(template.depth.shape[1] * kmax) + 2)
-    ncc_engine = _MaskedNCC(chans, imask, tmax)
-    tdepth = np.where(template.mask, template.depth, 0.0)
+    ncc_engine = _MaskedNCC(chans, imask)
+    image_pixels = int(imask.sum())
     found = []
     for k in SEARCH_IOD_PX:
-        f = k / template.iod_px
-        shape = (max(3, int(round(template.depth.shape[0] * f))), max(3, int(round(template.depth.shape[1] * f))))
-        tm = resize(template.mask.astype(np.float64), shape, order=1, anti_aliasing=False) > 0.99
-        td = resize(tdepth, shape, order=1, anti_aliasing=f < 1) / (template.px / f)
-        tch, tok = _gradients(td, tm)
-        ncc, n = ncc_engine.scores(tch, tok)
-        ok = n >= MIN_OVERLAP * tok.sum()
+        scaled = _scaled_template(template, float(k), ncc_engine)
+        if scaled.pixels == 0 or MIN_OVERLAP * scaled.pixels > image_pixels:
+            continue  # the template cannot overlap the image enough anywhere
+        ncc, n = ncc_engine.scores(scaled.fft)
+        ok = n >= MIN_OVERLAP * scaled.pixels
         if not ok.any():
             continue
         ncc = np.where(ok, ncc, -np.inf)
         idx = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
-        found.append((float(ncc[idx]), (k, idx, shape)))
+        found.append((float(ncc[idx]), (k, idx, scaled.shape)))
     if not found:
         raise ValueError("no placement of the face template overlaps the mesh")
     found.sort(key=lambda c: -c[0])
     cands = [(sc, _placement(template, img, pt, *arg)) for sc, arg in found[:CANDIDATES]]
     return FaceLocation(cands[0][1], cands[0][0], template.iod / cands[0][1].scale, cands)
+
+
+@dataclass
+class _ScaledTemplate:
+    shape: tuple[int, int]  # template size in search-image pixels
+    pixels: int             # trustworthy template pixels
+    fft: _TemplateFFT
+
+
+def _scaled_template(template: FaceTemplate, k: float, engine: _MaskedNCC) -> _ScaledTemplate:
+    """The template at ``k`` search pixels per IOD, with its transforms (cached on the template: they
+    depend on the search-image size only, never on the target)."""
+    key = (k, engine.h, engine.w)
+    cached = template.scaled.get(key)
+    if cached is not None:
+        return cached
+    from skimage.transform import resize
+
+    f = k / template.iod_px
+    shape = (max(3, int(round(template.depth.shape[0] * f))), max(3, int(round(template.depth.shape[1] * f))))
+    tdepth = np.where(template.mask, template.depth, 0.0)
+    tm = resize(template.mask.astype(np.float64), shape, order=1, anti_aliasing=False) > 0.99
+    td = resize(tdepth, shape, order=1, anti_aliasing=f < 1) / (template.px / f)
+    tch, tok = _gradients(td, tm)
+    cached = _ScaledTemplate(shape=shape, pixels=int(tok.sum()),
+                             fft=template_fft(tch, tok, engine.fft_shape(shape)))
+    template.scaled[key] = cached
+    return cached
 
 
 #: Template placements handed on to the ICP, which picks the one that fits the surface best (NCC
@@ -294,9 +344,9 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         turn = Similarity(1.0, rot, c - rot @ c)
         loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn)
         cands += [(score, init.compose(turn)) for score, init in loc.candidates]
-    from rigging.geometry import vertex_normals
+    from rigging.geometry import used_vertices, vertex_normals
 
-    used = np.unique(faces)
+    used = used_vertices(faces, len(vertices))
     pts = vertices[used]
     tn = vertex_normals(vertices, faces)[used]
     tree = cKDTree(pts)

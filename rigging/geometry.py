@@ -21,49 +21,63 @@ def closest_point_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: n
     bary : (k, 3) float64
         Barycentric coordinates of ``closest`` in its triangle.
     """
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = (ab * ap).sum(1)
-    d2 = (ac * ap).sum(1)
-    bp = p - b
-    d3 = (ab * bp).sum(1)
-    d4 = (ac * bp).sum(1)
-    cp = p - c
-    d5 = (ab * cp).sum(1)
-    d6 = (ac * cp).sum(1)
+    cols = [np.asarray(x, dtype=np.float64).T for x in (p, a, b, c)]
+    b0, b1, b2 = _closest_barycentric(*cols)
+    bary = np.column_stack([b0, b1, b2])
+    closest = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
+    return closest, bary
+
+
+def _closest_barycentric(p, a, b, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Barycentric coordinates of the closest point on each triangle; every argument is a (3, k)
+    array of x, y, z rows (Ericson's Voronoi-region tests, first matching region wins)."""
+    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    px, py, pz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+    d1 = abx * px + aby * py + abz * pz
+    d2 = acx * px + acy * py + acz * pz
+    bx, by, bz = p[0] - b[0], p[1] - b[1], p[2] - b[2]
+    d3 = abx * bx + aby * by + abz * bz
+    d4 = acx * bx + acy * by + acz * bz
+    cx, cy, cz = p[0] - c[0], p[1] - c[1], p[2] - c[2]
+    d5 = abx * cx + aby * cy + abz * cz
+    d6 = acx * cx + acy * cy + acz * cz
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
-    k = len(p)
-    bary = np.zeros((k, 3))
-    done = np.zeros(k, dtype=bool)
-
-    def put(mask, u, v, w):
-        nonlocal done
-        m = mask & ~done
-        bary[m, 0] = u[m] if np.ndim(u) else u
-        bary[m, 1] = v[m] if np.ndim(v) else v
-        bary[m, 2] = w[m] if np.ndim(w) else w
-        done |= m
-
     with np.errstate(divide="ignore", invalid="ignore"):
-        put((d1 <= 0) & (d2 <= 0), 1.0, 0.0, 0.0)
-        put((d3 >= 0) & (d5 <= d3), 0.0, 1.0, 0.0)
-        put((d6 >= 0) & (d4 <= d6), 0.0, 0.0, 1.0)
-        t = d1 / (d1 - d3)
-        put((vc <= 0) & (d1 >= 0) & (d3 <= 0), 1 - t, t, 0.0)
-        t = d2 / (d2 - d6)
-        put((vb <= 0) & (d2 >= 0) & (d6 <= 0), 1 - t, 0.0, t)
-        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        put((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), 0.0, 1 - t, t)
         den = va + vb + vc
-        v = vb / den
-        w = vc / den
-        put(np.ones(k, dtype=bool), 1 - v - w, v, w)
-    bary = np.nan_to_num(bary, nan=1.0 / 3.0)
-    closest = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
-    return closest, bary
+        w1 = vb / den
+        w2 = vc / den
+        w0 = 1 - w1 - w2
+        # Regions from the last to the first, so that the first one that holds wins.
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        m = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+        w0 = np.where(m, 0.0, w0)
+        w1 = np.where(m, 1 - t, w1)
+        w2 = np.where(m, t, w2)
+        t = d2 / (d2 - d6)
+        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        w0 = np.where(m, 1 - t, w0)
+        w1 = np.where(m, 0.0, w1)
+        w2 = np.where(m, t, w2)
+        t = d1 / (d1 - d3)
+        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        w0 = np.where(m, 1 - t, w0)
+        w1 = np.where(m, t, w1)
+        w2 = np.where(m, 0.0, w2)
+    for corner, m in ((2, (d6 >= 0) & (d4 <= d6)), (1, (d3 >= 0) & (d5 <= d3)), (0, (d1 <= 0) & (d2 <= 0))):
+        w0 = np.where(m, 1.0 if corner == 0 else 0.0, w0)
+        w1 = np.where(m, 1.0 if corner == 1 else 0.0, w1)
+        w2 = np.where(m, 1.0 if corner == 2 else 0.0, w2)
+    if not (np.isfinite(w0).all() and np.isfinite(w1).all() and np.isfinite(w2).all()):
+        w0, w1, w2 = (np.nan_to_num(w, nan=1.0 / 3.0) for w in (w0, w1, w2))  # degenerate triangles
+    return w0, w1, w2
+
+
+#: Candidate rows per chunk of :meth:`SurfaceLocator.query` (about 40 temporaries of 8 bytes each per
+#: row: a chunk's working set stays within a few MB of cache).
+_QUERY_ROWS = 16384
 
 
 class SurfaceLocator:
@@ -77,16 +91,19 @@ class SurfaceLocator:
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         self.k = min(k, len(self.faces))
-        self.centroids = self.vertices[self.faces].mean(1)
+        # Corner coordinates per face, as (3 corners, 3 coordinates, m) rows for the closest-point math.
+        self._corners = np.ascontiguousarray(self.vertices[self.faces].transpose(1, 2, 0))
+        self.centroids = self._corners.mean(0).T
         self.ctree = cKDTree(self.centroids)
-        used = np.unique(self.faces)
+        n = len(self.vertices)
+        flat = self.faces.ravel()
+        used = used_vertices(flat, n)
         self.vtree_ids = used
         self.vtree = cKDTree(self.vertices[used])
         # vertex -> up to 8 incident faces
-        n = len(self.vertices)
         vf = np.full((n, 8), -1, dtype=np.int64)
-        order = np.argsort(self.faces.ravel(), kind="stable")
-        vs = self.faces.ravel()[order]
+        order = np.argsort(flat, kind="stable")
+        vs = flat[order]
         fs = order // 3
         start = np.searchsorted(vs, np.arange(n))
         rank = np.arange(len(vs)) - start[vs]
@@ -96,20 +113,40 @@ class SurfaceLocator:
 
     def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(k, 3) points -> closest (k, 3), triangle (k,), barycentric (k, 3), distance (k,)."""
-        p = np.asarray(points, dtype=np.float64)
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(p)
         _, ci = self.ctree.query(p, k=self.k)
-        ci = ci.reshape(len(p), -1)
+        ci = ci.reshape(n, -1)
         _, vi = self.vtree.query(p)
         cand = np.hstack([ci, self.vf[self.vtree_ids[vi]]])
         cand = np.where(cand < 0, ci[:, :1], cand)
         m = cand.shape[1]
-        f = self.faces[cand.ravel()]
-        pp = np.repeat(p, m, axis=0)
-        cl, bary = closest_point_on_triangles(pp, self.vertices[f[:, 0]], self.vertices[f[:, 1]], self.vertices[f[:, 2]])
-        d = np.linalg.norm(cl - pp, axis=1).reshape(len(p), m)
-        best = np.argmin(d, axis=1)
-        rows = np.arange(len(p)) * m + best
-        return cl[rows], cand[np.arange(len(p)), best], bary[rows], d[np.arange(len(p)), best]
+        flat = cand.ravel()
+        best = np.empty(n, dtype=np.int64)
+        w = np.empty((3, n))
+        step = max(1, _QUERY_ROWS // m)  # points per chunk: the temporaries stay in cache
+        for s in range(0, n, step):
+            e = min(n, s + step)
+            fl = flat[s * m:e * m]
+            corners = self._corners[:, :, fl]  # (3 corners, 3 coordinates, rows)
+            pp = np.repeat(p[s:e].T, m, axis=1)
+            wc = _closest_barycentric(pp, corners[0], corners[1], corners[2])
+            d2 = np.zeros(len(fl))
+            with np.errstate(over="ignore", invalid="ignore"):  # slivers: huge weights, never the best
+                for axis in range(3):
+                    x = wc[0] * corners[0, axis] + wc[1] * corners[1, axis] + wc[2] * corners[2, axis] - pp[axis]
+                    d2 += x * x
+            b = np.argmin(d2.reshape(e - s, m), axis=1)
+            r = np.arange(e - s) * m + b
+            best[s:e] = s * m + r
+            w[:, s:e] = [wc[0][r], wc[1][r], wc[2][r]]
+        rows = best
+        bary = w.T.copy()
+        tri = flat[rows]
+        cr = self._corners[:, :, tri]
+        closest = (bary.T[:, None, :] * cr).sum(0).T
+        dist = np.linalg.norm(closest - p, axis=1)
+        return closest, tri, bary, dist
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -117,11 +154,15 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
+    idx = f.T.ravel()  # corner 0 of every face, then corner 1, then corner 2 (np.add.at's order)
+    n = np.column_stack([np.bincount(idx, weights=np.tile(fn[:, k], 3), minlength=len(v)) for k in range(3)])
     ln = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
+
+
+def used_vertices(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Sorted indices of the vertices ``faces`` (m, 3) uses: ``np.unique(faces)`` in linear time."""
+    return np.flatnonzero(np.bincount(np.asarray(faces).ravel(), minlength=n_vertices))
 
 
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -145,12 +186,33 @@ def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, *, seed
     return (b[:, :, None] * tri).sum(1), fi
 
 
-def edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
-    """Symmetric sparse graph of mesh edges weighted by their length (for geodesic distances)."""
+def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The undirected edges of triangles ``faces`` (m, 3), as ``np.unique(e, axis=0, return_inverse=True,
+    return_counts=True)`` of the sorted corner pairs ``e`` (3m, 2) (edges (0, 1) of every face, then
+    (1, 2), then (2, 0)) gives them, but by a 1-D unique of one int64 key per edge (much faster).
+
+    Returns
+    -------
+    edges : (k, 2) int64, sorted rows in lexicographic order
+    inverse : (3m,) int64, the row of ``edges`` each face edge is
+    counts : (k,) int64, faces per edge (1 on the boundary)
+    """
     f = np.asarray(faces, dtype=np.int64)
     e = np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e = np.sort(e, axis=1)
-    e = np.unique(e, axis=0)
+    e.sort(axis=1)
+    if len(e) == 0:
+        return e, np.zeros(0, np.int64), np.zeros(0, np.int64)
+    n = int(e.max()) + 1
+    if n >= 2**31:
+        u, inv, cnt = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+        return u, inv.ravel(), cnt
+    key, inv, cnt = np.unique(e[:, 0] * n + e[:, 1], return_inverse=True, return_counts=True)
+    return np.column_stack([key // n, key % n]), inv.ravel(), cnt
+
+
+def edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """Symmetric sparse graph of mesh edges weighted by their length (for geodesic distances)."""
+    e, _, _ = unique_edges(faces)
     w = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1) + 1e-12
     n = len(vertices)
     g = sp.coo_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))

@@ -230,7 +230,7 @@ def validate_mesh(vertices, faces, *, source: str = "<array>", max_triangles: in
             f"{source}: every face has zero area (the points are collinear or coincide); "
             "easyrig needs a surface: check the export settings"
         )
-    used = int(np.unique(f).size)
+    used = int(np.count_nonzero(np.bincount(f.ravel(), minlength=len(v))))
     if used < min_vertices:
         raise MeshError(
             f"{source}: only {used} vertices are used by faces, fewer than the {min_vertices} needed; "
@@ -289,13 +289,18 @@ def _drop_bad_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Faces without repeated corners, zero-area triangles or duplicates (first kept), in order."""
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
     distinct = (a != b) & (b != c) & (a != c)
-    span = vertices[np.unique(faces)]
+    span = vertices[np.bincount(faces.ravel(), minlength=len(vertices)) > 0]
     diag2 = float(np.sum((span.max(axis=0) - span.min(axis=0)) ** 2))
     cross = np.cross(vertices[b] - vertices[a], vertices[c] - vertices[a])
     area2 = np.sqrt(np.einsum("ij,ij->i", cross, cross))
     keep = distinct & (area2 > DEGENERATE_AREA_FRACTION * diag2)
     faces = faces[keep]
-    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    corners = np.sort(faces, axis=1)
+    n = len(vertices)
+    if n < 2**21:  # one int64 key per triangle: a 1-D unique, far faster than rows
+        _, first = np.unique((corners[:, 0] * n + corners[:, 1]) * n + corners[:, 2], return_index=True)
+    else:
+        _, first = np.unique(corners, axis=0, return_index=True)
     return faces[np.sort(first)]
 
 
@@ -315,6 +320,10 @@ def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
     """Vertices, fan-triangulated faces and per-vertex UVs (or None) of a Wavefront OBJ."""
     if b"\x00" in data[:65536]:
         raise MeshError(f"{source}: binary data, not a text OBJ file; {_FIX_EXPORT}")
+    fast = _parse_obj_fast(data)
+    if fast is not None:
+        vertices, texcoords, sizes, vi, ti = fast
+        return _obj_assemble(vertices, texcoords, sizes, vi, ti)
     text = data.decode("utf-8", errors="replace")
     v_rows: list[list[str]] = []
     vt_rows: list[list[str]] = []
@@ -357,6 +366,11 @@ def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
     vi, ti = _obj_corner_indices(corners, source)
     vi = _obj_absolute(vi, np.repeat(np.asarray(seen_v, dtype=np.int64), sizes))
     ti = _obj_absolute(ti, np.repeat(np.asarray(seen_vt, dtype=np.int64), sizes))
+    return _obj_assemble(vertices, texcoords, sizes, vi, ti)
+
+
+def _obj_assemble(vertices, texcoords, sizes, vi, ti) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Fan-triangulate OBJ polygons given their corner counts and 0-based corner indices."""
     # Fan triangulation: polygon (c0, c1, ..., ck) gives (c0, c1, c2), (c0, c2, c3), ...
     first = np.cumsum(sizes) - sizes
     per_poly = sizes - 2
@@ -367,6 +381,107 @@ def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
     faces = vi[tri]
     uv = _per_vertex_uv(faces, ti[tri], texcoords, len(vertices))
     return vertices, faces, uv
+
+
+#: Bytes of OBJ lines the fast parser reads: ASCII text, tab, CR and LF. Anything else (non-ASCII
+#: names, binary garbage) goes to the line-by-line parser, which reports damaged files precisely.
+_OBJ_TEXT = np.zeros(256, dtype=bool)
+_OBJ_TEXT[32:127] = True
+_OBJ_TEXT[[9, 10, 13]] = True
+_OBJ_SPACE = np.zeros(256, dtype=bool)
+_OBJ_SPACE[[9, 10, 13, 32]] = True
+
+
+def _parse_obj_fast(data: bytes):
+    """The common OBJ in whole-array numpy (over 10x faster than line by line): ``v``, ``vt`` and
+    ``f`` lines starting in column 0, positive indices, one corner style (``v``, ``v/t``, ``v//n``
+    or ``v/t/n``) throughout. Returns (vertices, texcoords, corner counts, vertex and texture indices,
+    0-based, -1 where missing), or None for anything else, which :func:`_parse_obj` then reads line by
+    line (and whose errors it reports)."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    if not _OBJ_TEXT[buf].all():
+        return None
+    nl = np.flatnonzero(buf == 10)
+    starts = np.concatenate([[0], nl + 1])
+    ends = np.concatenate([nl, [len(buf)]])
+    keep = starts < ends
+    starts, ends = starts[keep], ends[keep]
+    pad = np.concatenate([buf, np.full(3, 10, dtype=np.uint8)])  # start + 2 is always readable
+    c0, c1, c2 = pad[starts], pad[starts + 1], pad[starts + 2]
+    if ((c0 == 32) | (c0 == 9)).any():
+        return None  # indented lines
+    is_v = (c0 == ord("v")) & _OBJ_SPACE[c1]
+    is_vt = (c0 == ord("v")) & (c1 == ord("t")) & _OBJ_SPACE[c2]
+    is_f = (c0 == ord("f")) & _OBJ_SPACE[c1]
+    n_v, n_t = int(is_v.sum()), int(is_vt.sum())
+    if n_v == 0:
+        return None
+    vertices = _obj_numbers(_obj_gather(buf, starts[is_v] + 1, ends[is_v]))
+    if vertices is None or len(vertices) not in (3 * n_v, 4 * n_v, 6 * n_v, 7 * n_v):
+        return None  # x y z, x y z w, or x y z r g b (a): the same on every line
+    vertices = vertices.reshape(n_v, -1)[:, :3]
+    texcoords = np.zeros((0, 2))
+    if n_t:
+        texcoords = _obj_numbers(_obj_gather(buf, starts[is_vt] + 2, ends[is_vt]))
+        if texcoords is None or len(texcoords) not in (2 * n_t, 3 * n_t):
+            return None
+        texcoords = texcoords.reshape(n_t, -1)[:, :2]
+    fs, fe = starts[is_f] + 1, ends[is_f]
+    if len(fs) == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return vertices, texcoords, empty, empty, empty
+    text = _obj_gather(buf, fs, fe)
+    if (text == ord("-")).any():
+        return None  # relative (negative) indices
+    space = _OBJ_SPACE[text]
+    tok_at = np.flatnonzero(~space & np.concatenate([[True], space[:-1]]))  # first byte of each corner
+    line_of_tok = np.searchsorted(np.cumsum(fe - fs + 1), tok_at, side="right")
+    sizes = np.bincount(line_of_tok, minlength=len(fs)).astype(np.int64)
+    if sizes.min() < 3:
+        return None
+    is_slash = text == ord("/")
+    per_tok = np.add.reduceat(is_slash.view(np.uint8), tok_at, dtype=np.int64)
+    n_slash = int(per_tok[0])
+    double = int((is_slash[:-1] & is_slash[1:]).sum())
+    if n_slash > 2 or not (per_tok == n_slash).all() or double not in (0, len(tok_at)):
+        return None
+    text = np.where(is_slash, np.uint8(32), text)
+    per_corner = 1 + n_slash - (1 if double else 0)
+    fields = _obj_numbers(text, np.int64)
+    if fields is None or len(fields) != per_corner * len(tok_at):
+        return None
+    fields = fields.reshape(len(tok_at), per_corner)
+    vi = fields[:, 0] - 1
+    ti = fields[:, 1] - 1 if n_slash and not double else np.full(len(vi), -1, dtype=np.int64)
+    return vertices, texcoords, sizes, vi, ti
+
+
+def _obj_gather(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """The bytes ``buf[s:e]`` of every line, each followed by its newline, as one uint8 array."""
+    mark = np.zeros(len(buf) + 2, dtype=np.int8)
+    mark[starts] += 1
+    mark[ends + 1] -= 1  # keep each line's newline (or one past the end of the buffer)
+    inside = np.cumsum(mark[:len(buf)], dtype=np.int8).view(bool)
+    out = buf[inside]
+    if len(ends) and ends[-1] == len(buf):  # the last line has no newline
+        out = np.concatenate([out, np.array([10], dtype=np.uint8)])
+    return out
+
+
+def _obj_numbers(text: np.ndarray, dtype=np.float64) -> np.ndarray | None:
+    """Every whitespace-separated number in ``text`` (uint8) as ``dtype``, or None where a token is
+    not one."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # numpy's "could not be read to its end"
+        try:
+            out = np.fromstring(text.tobytes(), dtype=dtype, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
+    space = _OBJ_SPACE[text]
+    tokens = int((~space & np.concatenate([[True], space[:-1]])).sum()) if len(text) else 0
+    return out if tokens == len(out) else None
 
 
 def _obj_corner_indices(corners: list[str], source: str) -> tuple[np.ndarray, np.ndarray]:

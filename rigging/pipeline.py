@@ -15,6 +15,7 @@ projection); ``'full'`` adds the robust warps, the rotation of the frame and the
 """
 from __future__ import annotations
 
+import functools
 import logging
 import time
 import tracemalloc
@@ -29,10 +30,10 @@ from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.frame import FaceTemplate, align_to_reference, frontal_view_bounds, make_template
-from rigging.geometry import SurfaceLocator, face_areas, surface_samples, vertex_normals
+from rigging.geometry import SurfaceLocator, face_areas, surface_samples, used_vertices, vertex_normals
 from rigging.landmarks import find_landmarks
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
-from rigging.refine import nonrigid_icp
+from rigging.refine import MeshWarp, face_submesh, mesh_nicp, smooth_warp
 from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
 
 log = logging.getLogger(__name__)
@@ -125,6 +126,13 @@ def default_reference() -> Rig:
     return load_reference()
 
 
+@functools.lru_cache(maxsize=1)
+def _shared_default_reference() -> Rig:
+    """One default reference per process, so that its :class:`_RefCache` is built once: ``rig()``
+    only reads the reference (:func:`default_reference` hands out a fresh copy per call)."""
+    return default_reference()
+
+
 def _validate(target) -> tuple[np.ndarray, np.ndarray, str]:
     v = getattr(target, "vertices", None)
     f = getattr(target, "faces", None)
@@ -141,7 +149,7 @@ def _validate(target) -> tuple[np.ndarray, np.ndarray, str]:
         raise EasyrigError(f"{src}: vertex coordinates contain NaN or infinity; clean the mesh")
     if f.min() < 0 or f.max() >= len(v):
         raise EasyrigError(f"{src}: face indices out of range [0, {len(v)}); the mesh is corrupt")
-    ext = np.ptp(v[np.unique(f)], axis=0)
+    ext = np.ptp(v[used_vertices(f, len(v))], axis=0)
     if np.sort(ext)[1] <= 0:
         raise EasyrigError(f"{src}: the mesh is flat (extent {ext.tolist()}); a face needs depth")
     return v, f, src
@@ -210,7 +218,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             raise Cancelled("rigging cancelled")
 
     v_in, f_in, src_name = _validate(target)
-    ref = reference or default_reference()
+    ref = reference or _shared_default_reference()
     rc = _ref_cache(ref, depth_fn, image_size)
     iod = rc.iod
     if progress is not None:
@@ -246,7 +254,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
 
     # --- warps -------------------------------------------------------------------------------
     tloc = SurfaceLocator(v, fs)
-    used_s = np.unique(fs)
+    used_s = used_vertices(fs, len(v))
     if paper:
         if n_land >= 4:
             fwd = RBFWarp(lm.src, lm.tar, kernel="tps", smoothing=1e-3)
@@ -286,9 +294,13 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # tloc indexes fs: normals per triangle of fs
         if len(anchors_s) < 4:
             anchors_s, anchors_t = rp[::50], approx[::50]
-        refn = nonrigid_icp(rp, rn, tp, tn, tloc, fnorm, anchors_s, anchors_t, iod)
-        fwd, inv = refn.forward, refn.inverse
-        resid = refn.residual_iod
+        # Dense non-rigid ICP of the reference face mesh from the similarity frame (a start at the
+        # landmark warp measured worse: 4.2 % against 2.8 % median FP error on dev faces).
+        fv, ff = face_submesh(ref.vertices, ref.faces, rc.face_vertices)
+        xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod)
+        fwd = MeshWarp(fv, ff, xdef)
+        inv = MeshWarp(xdef, ff, fv)
+        inv.fallback = smooth_warp(xdef, fv, iod)
         done("refine")
 
     # --- FPs -----------------------------------------------------------------------------------
@@ -308,31 +320,29 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     if projection == "spherical":
         tri, point, _ = rc.sphere.project(warped[idx])
     else:
-        tri, point = dense_mod.project_closest(rc.locator, warped[idx])
+        tri, point = dense_mod.project_closest(dense_mod.closest_projector(ref.vertices, ref.faces), warped[idx])
     done("dense")
 
     # --- weights -----------------------------------------------------------------------------
-    nj = len(JOINT_NAMES)
-    dense_w = np.zeros((len(v), nj))
-    dense_w[:, 0] = 1.0
-    dense_w[idx] = wmod.idw_weights(ref.vertices, ref.faces, rc.dense, tri, point)
-    dense_w, n_lip = wmod.resolve_lip_conflicts(dense_w, v, fs, fp_snap, idx, iod)
-    dense_w = wmod.blend_to_head(dense_w, dist_iod)
+    joints, weights, n_lip = wmod.transfer_weights(ref.vertices, ref.faces, rc.dense, tri, point, idx, dist_iod,
+                                                   v, fs, fp_snap, iod)
     rigid_parts = []
     for p in np.flatnonzero(~skin_part):
         pv = np.unique(f_in[labels == p])
         j = wmod.rigid_part_joint(v[pv].mean(0), fp_snap, iod)
-        dense_w[pv] = 0.0
-        dense_w[pv, j] = 1.0
+        joints[pv] = 0
+        joints[pv, 0] = j
+        weights[pv] = 0.0
+        weights[pv, 0] = 1.0
         rigid_parts.append({"part": int(p), "vertices": int(len(pv)), "joint": JOINT_NAMES[j]})
-    joints, weights = wmod.keep_largest(dense_w)
     done("weights")
 
     # --- back to the target's frame ----------------------------------------------------------
     back = sim.inverse()
     fp_out = back(fp_snap)
     head_out = back(ref.head_position[None])[0]
-    _, fp_tri, fp_bary, _ = SurfaceLocator(v_in, fs).query(fp_out)
+    # The closest point commutes with a similarity: query the target in the reference frame (tloc).
+    _, fp_tri, fp_bary, _ = tloc.query(fp_snap)
     fp_tri = np.flatnonzero(skin_faces_mask)[fp_tri]
     out = Rig(vertices=v_in, faces=f_in, fp_positions=fp_out, head_position=head_out, joints=joints,
               weights=weights, fp_triangles=fp_tri, fp_barycentric=fp_bary,

@@ -100,3 +100,238 @@ def nonrigid_icp(ref_pts: np.ndarray, ref_normals: np.ndarray, tar_pts: np.ndarr
     ci = fwd(c)
     inv = RBFWarp(pt, ps, kernel="gaussian", sigma=sigmas[-1] * iod, centers=ci, smoothing=smoothing, weights=wts)
     return Refinement(fwd, inv, res, ps, pt)
+
+
+# ------------------------------------------------------------------------------------------------
+# Dense non-rigid ICP on the reference face mesh (Amberg et al. 2007 in spirit, displacement form)
+
+#: Stiffness schedule of :func:`mesh_nicp`: (stiffness, landmark weight, iterations), coarse to fine.
+#: Stiffness multiplies the edge term relative to the data term (both per vertex).
+NICP_SCHEDULE = ((100.0, 0.0, 3), (30.0, 0.0, 3), (10.0, 0.0, 3), (3.0, 0.0, 3), (1.0, 0.0, 3))
+
+
+def _edges(faces: np.ndarray) -> np.ndarray:
+    e = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e.sort(1)
+    return np.unique(e, axis=0)
+
+
+def _boundary_triangles(faces: np.ndarray) -> np.ndarray:
+    """(m,) bool: triangles with an edge used by no other triangle."""
+    e = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e.sort(1)
+    _, inv, cnt = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+    b = cnt[inv.ravel()] == 1
+    return b.reshape(3, -1).any(0)
+
+
+def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-30)
+
+
+class MeshWarp:
+    """Reference frame -> target: a point near the reference face is carried by its closest
+    reference triangle (barycentric on the deformed triangle, plus the normal offset)."""
+
+    def __init__(self, ref_v: np.ndarray, ref_f: np.ndarray, deformed: np.ndarray) -> None:
+        self.loc = SurfaceLocator(ref_v, ref_f)
+        self.f = ref_f
+        self.x = deformed
+        self.n0 = _normals(ref_v, ref_f)
+        self.n1 = _normals(deformed, ref_f)
+
+        self.boundary = _boundary_triangles(ref_f)
+        self.fallback = None  # a smooth warp for points beyond the patch's boundary
+
+    def __call__(self, p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=np.float64)
+        cl, tri, bary, _ = self.loc.query(p)
+        f = self.f[tri]
+        n0 = (bary[:, :, None] * self.n0[f]).sum(1)
+        n1 = (bary[:, :, None] * self.n1[f]).sum(1)
+        off = ((p - cl) * n0).sum(1, keepdims=True)
+        out = (bary[:, :, None] * self.x[f]).sum(1) + off * n1
+        if self.fallback is not None:
+            out_b = self.boundary[tri]
+            if out_b.any():
+                out[out_b] = self.fallback(p[out_b])
+        return out
+
+
+def smooth_warp(src: np.ndarray, dst: np.ndarray, iod: float, *, centers: int = 150, sigma: float = 0.35,
+                smoothing: float = 1e-2) -> RBFWarp:
+    """A smooth Gaussian RBF through dense pairs (for extrapolation beyond the deformed patch)."""
+    cidx = farthest_point_subset(src, centers)
+    sub = np.random.default_rng(0).choice(len(src), min(len(src), 2000), replace=False)
+    return RBFWarp(src[sub], dst[sub], kernel="gaussian", sigma=sigma * iod, centers=src[cidx], smoothing=smoothing)
+
+
+_OPS: dict = {}
+
+
+def _mesh_operators(faces: np.ndarray, n: int, bending: bool):
+    """(edge regulariser (n, n) csr scaled to unit mean diagonal, vertex-from-face sum (n, m) csr),
+    cached per triangle array."""
+    import scipy.sparse as sp
+
+    key = (id(faces), n, bending)
+    hit = _OPS.get(key)
+    if hit is not None and hit[0] is faces:
+        return hit[1], hit[2]
+    e = _edges(faces)
+    m = len(e)
+    g = sp.csr_matrix((np.r_[np.ones(m), -np.ones(m)], (np.r_[np.arange(m), np.arange(m)], np.r_[e[:, 0], e[:, 1]])),
+                      shape=(m, n))
+    lap = (g.T @ g).tocsr()
+    reg = (lap.T @ lap).tocsr() if bending else lap
+    reg = (reg / (reg.diagonal().mean() + 1e-30)).tocsr()
+    k = len(faces)
+    vf = sp.csr_matrix((np.ones(3 * k), (faces.T.ravel(), np.tile(np.arange(k), 3))), shape=(n, k))
+    if len(_OPS) > 8:
+        _OPS.clear()
+    _OPS[key] = (faces, reg, vf)
+    return reg, vf
+
+
+def _pcg(a, b: np.ndarray, x: np.ndarray, *, tol: float = 1e-7, maxiter: int = 300) -> np.ndarray:
+    """Jacobi-preconditioned conjugate gradients on the columns of ``b`` (n, k) at once, from ``x``."""
+    dinv = 1.0 / a.diagonal()
+    r = b - a @ x
+    z = r * dinv[:, None]
+    p = z.copy()
+    rz = (r * z).sum(0)
+    stop = tol * tol * max(float((b * b).sum()), 1e-300)
+    for _ in range(maxiter):
+        if float((r * r).sum()) <= stop:
+            break
+        ap = a @ p
+        alpha = rz / np.maximum((p * ap).sum(0), 1e-300)
+        x = x + p * alpha
+        r = r - ap * alpha
+        z = r * dinv[:, None]
+        rz_new = (r * z).sum(0)
+        p = z + p * (rz_new / np.maximum(rz, 1e-300))
+        rz = rz_new
+    return x
+
+
+class _VertexPlanes:
+    """Approximate closest points on a mesh: the nearest vertex's tangent plane (fast, for the
+    iterations; exact closest points are taken in the last one)."""
+
+    def __init__(self, loc: SurfaceLocator) -> None:
+        v, f = loc.vertices, loc.faces
+        self.ids = loc.vtree_ids
+        self.tree = loc.vtree
+        self.p = v[self.ids]
+        self.n = _normals(v, f)[self.ids]
+        e = np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        e.sort(1)
+        u, cnt = np.unique(e, axis=0, return_counts=True)
+        bv = np.zeros(len(v), bool)
+        bv[u[cnt == 1].ravel()] = True
+        self.boundary = bv[self.ids]
+
+    def query(self, x: np.ndarray):
+        d, j = self.tree.query(x)
+        n = self.n[j]
+        cl = x - ((x - self.p[j]) * n).sum(1, keepdims=True) * n
+        return cl, n, np.linalg.norm(cl - x, axis=1), self.boundary[j], d
+
+
+def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator: SurfaceLocator,
+              tar_face_normals: np.ndarray, tar_pts: np.ndarray, tar_normals: np.ndarray,
+              anchors_src: np.ndarray, anchors_tar: np.ndarray, iod: float, *,
+              schedule=NICP_SCHEDULE, reverse_weight: float = 0.5, bending: bool = False, fast: bool = True,
+              ) -> tuple[np.ndarray, float]:
+    """Deform the reference face mesh ``(ref_v, ref_f)``, starting at ``x0``, onto the target.
+
+    Minimises  sum_i w_i |x_i - c_i|^2 + reverse pairs + beta sum_l |B_l x - t_l|^2
+               + alpha sum_(i,j) in edges |(x_i - x0_i) - (x_j - x0_j)|^2
+    with c_i the closest target point (pairs dropped when far, on the target's boundary or with
+    normals that disagree), for a decreasing stiffness alpha (coarse to fine). Point-to-point, so the
+    three coordinates share one sparse system per iteration (conjugate gradients, warm-started).
+
+    Returns (deformed vertices (n, 3), median closest distance / iod).
+    """
+    import scipy.sparse as sp
+
+    n = len(ref_v)
+    reg, vf = _mesh_operators(ref_f, n, bending)
+    reg_x0 = reg @ x0
+    bnd_t = _boundary_triangles(tar_locator.faces)
+    planes = _VertexPlanes(tar_locator) if fast else None
+    # landmarks as barycentric rows on the reference mesh
+    if len(anchors_src) and any(s[1] > 0 for s in schedule):
+        _, atri, abary, ad = SurfaceLocator(ref_v, ref_f).query(anchors_src)
+        keep = ad < 0.05 * iod
+        rows = np.repeat(np.arange(keep.sum()), 3)
+        bm = sp.csr_matrix((abary[keep].ravel(), (rows, ref_f[atri[keep]].ravel())), shape=(keep.sum(), n))
+        at = anchors_tar[keep]
+    else:
+        bm, at = sp.csr_matrix((0, n)), np.zeros((0, 3))
+    btb = (bm.T @ bm).tocsr()
+    bta = bm.T @ at
+    x = x0.copy()
+    lim = MAX_PAIR_DISTANCE * iod
+    steps = [(a, b) for a, b, k in schedule for _ in range(k)]
+    for it, (alpha, beta) in enumerate(steps):
+        fn = np.cross(x[ref_f[:, 1]] - x[ref_f[:, 0]], x[ref_f[:, 2]] - x[ref_f[:, 0]])
+        nx = vf @ fn
+        nx /= np.linalg.norm(nx, axis=1, keepdims=True) + 1e-30
+        if planes is not None and it < len(steps) - 1:
+            cl, tn, d, on_b, dv = planes.query(x)
+            cos = (tn * nx).sum(1)
+            w = ((dv < lim) & (cos > MIN_NORMAL_COS) & ~on_b).astype(np.float64)
+        else:
+            cl, tri, _, d = tar_locator.query(x)
+            cos = (tar_face_normals[tri] * nx).sum(1)
+            w = ((d < lim) & (cos > MIN_NORMAL_COS) & ~bnd_t[tri]).astype(np.float64)
+        rhs = w[:, None] * cl
+        diag = w.copy()
+        if reverse_weight > 0 and len(tar_pts):
+            d2, j = cKDTree(x).query(tar_pts)
+            ok2 = (d2 < lim) & ((tar_normals * nx[j]).sum(1) > MIN_NORMAL_COS)
+            jj = j[ok2]
+            cnt = np.bincount(jj, minlength=n).astype(np.float64)
+            acc = np.stack([np.bincount(jj, tar_pts[ok2, k], minlength=n) for k in range(3)], axis=1)
+            sc = reverse_weight * n / max(ok2.sum(), 1)
+            diag += sc * cnt
+            rhs += sc * acc
+        lw = beta * n / max(len(at), 1)
+        a = sp.diags(diag + 1e-6) + alpha * reg
+        b = rhs + alpha * reg_x0 + 1e-6 * x
+        if lw > 0 and len(at):
+            a = a + lw * btb
+            b = b + lw * bta
+        x = _pcg(a.tocsr(), b, x, tol=1e-5)
+    _, _, _, d = tar_locator.query(x)
+    return x, float(np.median(d) / iod)
+
+
+_SUBMESH: dict = {}
+
+
+def face_submesh(vertices: np.ndarray, faces: np.ndarray, keep_vertices: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (k, 3), triangles (t, 3) local) of the triangles whose corners all lie in
+    ``keep_vertices``; cached per input arrays."""
+    key = (id(vertices), id(faces), len(keep_vertices), int(np.sum(keep_vertices)))
+    hit = _SUBMESH.get(key)
+    if hit is not None and hit[0] is vertices:
+        return hit[1], hit[2]
+    mask = np.zeros(len(vertices), bool)
+    mask[keep_vertices] = True
+    tris = faces[mask[faces].all(1)]
+    used = np.unique(tris)
+    remap = np.full(len(vertices), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    out = (vertices[used].copy(), remap[tris])
+    if len(_SUBMESH) > 4:
+        _SUBMESH.clear()
+    _SUBMESH[key] = (vertices, *out)
+    return out

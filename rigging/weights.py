@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from rigging.geometry import edge_graph
 from rigging.rig import FP_NAMES, LOWER_LIP_FPS, MAX_INFLUENCES, UPPER_LIP_FPS, fp_index
 
 #: Weights fade into ``head`` between these distances to the nearest landmark (fraction of the
@@ -42,7 +41,14 @@ def idw_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense: np.n
 
 def keep_largest(dense: np.ndarray, k: int = MAX_INFLUENCES) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` largest influences per row, renormalised: (joints (n, k) int64, weights (n, k))."""
-    order = np.argsort(-dense, axis=1, kind="stable")[:, :k]
+    if dense.shape[1] > k:
+        part = np.argpartition(-dense, k - 1, axis=1)[:, :k]
+        # Largest first, ties by joint index (as a stable sort of the whole row would give).
+        sub = np.take_along_axis(dense, part, 1)
+        o = np.lexsort((part, -sub), axis=-1)
+        order = np.take_along_axis(part, o, 1)
+    else:
+        order = np.argsort(-dense, axis=1, kind="stable")[:, :k]
     w = np.take_along_axis(dense, order, 1)
     w = np.clip(w, 0.0, None)
     s = w.sum(1, keepdims=True)
@@ -53,50 +59,132 @@ def keep_largest(dense: np.ndarray, k: int = MAX_INFLUENCES) -> tuple[np.ndarray
     return order.astype(np.int64), w
 
 
-def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
-                          subset: np.ndarray, iod: float) -> tuple[np.ndarray, int]:
-    """Swap lip influences by geodesic distance on the target (paper 6.2).
+#: Lip sides by geodesic distance on the target (fractions of the IOD): a vertex is on the upper lip
+#: when ``g_upper - g_lower < LIP_UPPER_MARGIN_IOD`` (nearest upper-lip FP minus nearest lower-lip FP),
+#: on the lower lip when it exceeds
+#: ``LIP_LOWER_MARGIN_IOD``, and in between (behind the mouth corners, inside the slit) on the side
+#: that already holds more lip weight. Measured on the reference: every vertex the reference gives
+#: mostly lower-lip weight has g_upper - g_lower > 0.03 IOD, and 139 of 150 beyond 0.1 IOD do.
+LIP_UPPER_MARGIN_IOD = 0.03
+LIP_LOWER_MARGIN_IOD = 0.1
+#: The geodesic search covers the target vertices within this distance (IOD) of the lip FPs.
+LIP_REGION_IOD = 0.6
+import os as _os
+_SEED_MODE = _os.environ.get('LIPSEED', 'fp')
+LIP_CORE = float(_os.environ.get('LIPCORE', '0.5'))
 
-    For each vertex of ``subset`` influenced by a lip FP, the geodesic distance to that FP and to
-    its counterpart on the other lip are compared; the influence moves to the nearer one. A vertex
-    nearer (geodesically) to one lip's FPs than to the other's keeps no influence from the other lip.
+
+def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray, iod: float, *,
+              region_iod: float = LIP_REGION_IOD, trusted: tuple[np.ndarray, np.ndarray] | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Geodesic distances from the upper and from the lower lip FPs on the target's mouth region.
+
+    Returns (vertex ids (k,), g_upper (k,), g_lower (k,)): the vertices within ``region_iod`` of a
+    lip FP (straight-line) that the faces reach, with their shortest-path distances (along edges,
+    inside the region) to the nearest upper-lip FP and to the nearest lower-lip FP, in IODs; inf where
+    unreachable. The lips are separated by the mouth slit, so the paths between them go round the
+    corners.
+    """
+    from scipy.spatial import cKDTree
+
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    lips = fp_positions[np.r_[_UPPER, _LOWER] - 1]
+    centre = lips.mean(0)
+    reach = np.linalg.norm(lips - centre, axis=1).max() + region_iod * iod
+    near = np.flatnonzero(((v - centre) ** 2).sum(1) < reach * reach)
+    if len(near):
+        d, _ = cKDTree(lips).query(v[near], distance_upper_bound=region_iod * iod)
+        near = near[np.isfinite(d)]
+    local = np.full(len(v), -1, dtype=np.int64)
+    local[near] = np.arange(len(near))
+    lf = local[f]
+    lf = lf[(lf >= 0).all(1)]
+    gu = np.full(len(near), np.inf)
+    gl = np.full(len(near), np.inf)
+    if len(lf) == 0:
+        return near, gu, gl
+    g = _local_edge_graph(v[near], lf)
+    reached = np.unique(lf)
+    _, nn = cKDTree(v[near][reached]).query(lips)
+    src = reached[nn]
+    k = len(_UPPER)
+    su, sl = src[:k], src[k:]
+    if trusted is not None:
+        # Lip FPs whose vertex sits on the other lip (by the transferred weights) are left out.
+        tu, tl = np.asarray(trusted[0], bool), np.asarray(trusted[1], bool)
+        if tu.any():
+            su = su[tu]
+        if tl.any():
+            sl = sl[tl]
+    gu = dijkstra(g, directed=False, indices=su, limit=2 * region_iod * iod, min_only=True)
+    gl = dijkstra(g, directed=False, indices=sl, limit=2 * region_iod * iod, min_only=True)
+    return near, gu / iod, gl / iod
+
+
+def _local_edge_graph(v: np.ndarray, f: np.ndarray):
+    """Symmetric sparse graph of the edges of ``f`` (each once) weighted by their length."""
+    import scipy.sparse as sp
+
+    n = len(v)
+    e = np.sort(np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    key = np.unique(e[:, 0] * n + e[:, 1])
+    a, b = key // n, key % n
+    w = np.linalg.norm(v[a] - v[b], axis=1) + 1e-12
+    return sp.csr_matrix((np.r_[w, w], (np.r_[a, b], np.r_[b, a])), shape=(n, n))
+
+
+def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
+                          subset: np.ndarray, iod: float, *, rows: np.ndarray | None = None
+                          ) -> tuple[np.ndarray, int]:
+    """Give each mouth vertex one lip (paper 6.2, by geodesic distance on the target).
+
+    Every vertex of ``subset`` holding weight from a lip FP is put on the upper or the lower lip
+    (:func:`lip_sides`, margins :data:`LIP_UPPER_MARGIN_IOD`, :data:`LIP_LOWER_MARGIN_IOD`); the
+    other lip's influences move to their counterparts on its own lip (mid <-> mid, l <-> l, r <-> r:
+    the paper's swap), so the vertex keeps its total lip weight and holds none from the other lip.
+
+    ``rows`` (optional, (len(dense),)): the target vertex of each row of ``dense`` when ``dense``
+    holds only some vertices' weights (default: row i is vertex i).
 
     Returns the corrected dense weights and the number of vertices changed.
     """
     lip_joints = np.r_[_UPPER, _LOWER]
+    subset = np.asarray(subset, dtype=np.int64)
+    vertex_of = np.arange(len(dense)) if rows is None else np.asarray(rows, dtype=np.int64)
     touched = subset[(dense[subset][:, lip_joints] > 0).any(1)]
     if len(touched) == 0:
         return dense, 0
-    g = edge_graph(vertices, faces)
-    # Sources: the target vertex nearest each lip FP.
-    from scipy.spatial import cKDTree
+    w = dense[touched].copy()
+    wu, wl = w[:, _UPPER].sum(1), w[:, _LOWER].sum(1)
+    trusted = None
+    if _SEED_MODE == "check":
+        from scipy.spatial import cKDTree
 
-    used = np.unique(faces)
-    tree = cKDTree(vertices[used])
-    _, nn = tree.query(fp_positions[lip_joints - 1])
-    src = used[nn]
-    geo = dijkstra(g, directed=False, indices=src, limit=3.0 * iod)  # (6, n)
-    geo = geo[:, touched]
+        # The side of each lip FP by the transferred weights at the face vertex nearest it.
+        rows_v = vertex_of[touched]
+        _, nn = cKDTree(np.asarray(vertices)[rows_v]).query(fp_positions[np.r_[_UPPER, _LOWER] - 1])
+        side_up = wu[nn] >= wl[nn]
+        k = len(_UPPER)
+        trusted = (side_up[:k], ~side_up[k:])
+    near, gu, gl = lip_sides(vertices, faces, fp_positions, iod, trusted=trusted)
+    pos = np.full(len(vertices), -1, dtype=np.int64)
+    pos[near] = np.arange(len(near))
+    upper = wu >= wl  # where the geodesics do not decide: the side holding more lip weight
+    p = pos[vertex_of[touched]]
+    has = p >= 0
+    diff = np.full(len(touched), np.nan)
+    with np.errstate(invalid="ignore"):
+        diff[has] = gu[p[has]] - gl[p[has]]  # inf - inf is nan: undecided
+        upper = np.where(diff < LIP_UPPER_MARGIN_IOD, True, upper)
+        upper = np.where(diff > LIP_LOWER_MARGIN_IOD, False, upper)
+    before = w.copy()
+    wu_new = np.where(upper[:, None], w[:, _UPPER] + w[:, _LOWER], 0.0)
+    wl_new = np.where(upper[:, None], 0.0, w[:, _UPPER] + w[:, _LOWER])
+    w[:, _UPPER] = wu_new
+    w[:, _LOWER] = wl_new
+    changed = int((np.abs(w - before).sum(1) > 1e-9).sum())
     out = dense.copy()
-    w = out[touched]
-    gu, gl = geo[: len(_UPPER)], geo[len(_UPPER):]
-    for a in range(len(_UPPER)):
-        u, lo = _UPPER[a], _LOWER[a]
-        to_lower = gl[a] < gu[a]
-        w[to_lower, lo] += w[to_lower, u]
-        w[to_lower, u] = 0.0
-        to_upper = gu[a] < gl[a]
-        w[to_upper, u] += w[to_upper, lo]
-        w[to_upper, lo] = 0.0
-    # A vertex of one lip keeps no influence from the other lip's FPs.
-    upper_side = gu.min(0) < gl.min(0)
-    for a in range(len(_UPPER)):
-        u, lo = _UPPER[a], _LOWER[a]
-        w[upper_side, u] += w[upper_side, lo]
-        w[upper_side, lo] = 0.0
-        w[~upper_side, lo] += w[~upper_side, u]
-        w[~upper_side, u] = 0.0
-    changed = int((np.abs(w - out[touched]).sum(1) > 1e-9).sum())
     out[touched] = w
     return out, changed
 
@@ -111,6 +199,33 @@ def blend_to_head(dense: np.ndarray, distance_iod: np.ndarray, *, start: float =
     return out
 
 
+def transfer_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense: np.ndarray, tri: np.ndarray,
+                     point: np.ndarray, subset: np.ndarray, distance_iod: np.ndarray, vertices: np.ndarray,
+                     faces: np.ndarray, fp_positions: np.ndarray, iod: float, *, k: int = MAX_INFLUENCES
+                     ) -> tuple[np.ndarray, np.ndarray, int]:
+    """The whole of paper 6.2 for the target's face vertices ``subset`` (k,), the rest on ``head``.
+
+    IDW from the source triangles ``tri`` at ``point`` (:func:`idw_weights`), lip conflicts
+    (:func:`resolve_lip_conflicts`), the fade into ``head`` by ``distance_iod`` (n,)
+    (:func:`blend_to_head`) and the ``k`` largest influences (:func:`keep_largest`). Works on the
+    subset's rows only, so the cost follows the face, not the whole mesh.
+
+    Returns (joints (n, k) int64, weights (n, k) float64, vertices changed by the lip rule).
+    """
+    n = len(vertices)
+    subset = np.asarray(subset, dtype=np.int64)
+    joints = np.zeros((n, k), dtype=np.int64)
+    weights = np.zeros((n, k))
+    weights[:, 0] = 1.0
+    if len(subset) == 0:
+        return joints, weights, 0
+    w = idw_weights(src_vertices, src_faces, src_dense, tri, point)
+    w, n_lip = resolve_lip_conflicts(w, vertices, faces, fp_positions, np.arange(len(subset)), iod, rows=subset)
+    w = blend_to_head(w, np.asarray(distance_iod)[subset])
+    joints[subset], weights[subset] = keep_largest(w, k)
+    return joints, weights, n_lip
+
+
 def rigid_part_joint(center: np.ndarray, fp_positions: np.ndarray, iod: float) -> int:
     """Joint index a rigid part follows: the nearest FP within :data:`RIGID_FP_RADIUS_IOD` of its
     centre (eyelid FPs excluded), else ``head`` (0)."""
@@ -121,4 +236,4 @@ def rigid_part_joint(center: np.ndarray, fp_positions: np.ndarray, iod: float) -
     return k + 1 if d[k] < RIGID_FP_RADIUS_IOD * iod else 0
 
 
-__all__ = ["idw_weights", "keep_largest", "resolve_lip_conflicts", "blend_to_head", "rigid_part_joint", "FP_NAMES"]
+__all__ = ["idw_weights", "keep_largest", "lip_sides", "resolve_lip_conflicts", "transfer_weights", "blend_to_head", "rigid_part_joint", "FP_NAMES"]

@@ -30,16 +30,22 @@ from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_offsets_to_transforms
 from shaders.camera import OrbitCamera
 from shaders.renderer import DrawOptions, OffscreenTarget, RigRenderer
 
-#: Dot radius in IODs: 0.025 IOD is about 2.2 mm on a face with an IOD of 87 mm, a marker pen dot.
+#: Dot radius in IODs: 0.025 IOD is about 2.2 mm on a face with an IOD of 87 mm, a marker pen dot
+#: (the centroid of a dot on curved skin strays from its centre as the radius squared).
 DOT_RADIUS_IOD = 0.025
 
-#: A dot seen at a steeper angle than this (cosine between its normal and the view ray) is not
-#: reported visible: at 60 degrees it is half as wide as seen from the front, at the limit of what
-#: a tracker can tell from a streak.
-MIN_FACING = 0.5
+#: A dot seen at a steeper angle than this (cosine between its mean normal and the view ray) is not
+#: reported visible: 70 degrees, where a dot is a third as wide as seen from the front (the
+#: reference's jaw dots face the camera at 67 degrees at rest, and a tracker still holds them).
+MIN_FACING = 0.35
 
-#: Points on a dot's rim checked against the depth buffer for occlusion.
-RIM_SAMPLES = 8
+#: A dot is visible when at least this share of the sample points on its outer half (on the skin,
+#: between half its radius and its rim) is in front of the depth buffer: a dot half hidden in a
+#: crease or behind a lid (its visible part's centroid off its centre by a pixel) is not.
+MIN_VISIBLE_SHARE = 0.9
+
+#: Sample points per dot for the occlusion test.
+RIM_SAMPLES = 32
 
 
 class GLMarkerRenderer:
@@ -121,6 +127,13 @@ class GLMarkerRenderer:
                   rig.weights[corners])
         self._corner_weights = dense
         self._bary = rig.fp_barycentric
+        self._rest_normals = _patch_normals(rig, dot_radius_iod * self.iod)
+        self._rim_fp, rim_tri, self._rim_bary = _dot_samples(rig, dot_radius_iod * self.iod)
+        rim_corners = rig.faces[rim_tri]
+        self._rim_rest = np.concatenate([rig.vertices[rim_corners], np.ones(rim_corners.shape + (1,))], axis=2)
+        self._rim_weights = np.zeros(rim_corners.shape + (len(JOINT_NAMES),))
+        np.add.at(self._rim_weights, (np.arange(len(rim_tri))[:, None, None], np.arange(3)[None, :, None],
+                                      rig.joints[rim_corners]), rig.weights[rim_corners])
         self.ctx = ctx
         self._renderer = RigRenderer(ctx)
         self._renderer.upload(rig)
@@ -136,23 +149,32 @@ class GLMarkerRenderer:
         transforms = fp_offsets_to_transforms(offsets, head=head)
         self._renderer.set_transforms(transforms)
         self._renderer.draw(self._target.framebuffer, self.camera, options=self._options)
-        image = cv2.cvtColor(self._target.read_color(), cv2.COLOR_RGB2BGR)
-        anchors, normals = self.skinned_anchors(transforms)
+        image, depth = self._read()
+        anchors = self.skinned_anchors(transforms)
+        # every joint turns by the head's rotation alone (the FP joints translate), so a dot's
+        # skinned normal is its rest normal turned by R (up to the skin's stretch)
+        normals = self._rest_normals @ head[:3, :3].T
         markers, _ = self.project(anchors)
-        visible = self.marked & self._facing(anchors, normals) & self._unoccluded(anchors, normals)
+        visible = self.marked & self._facing(anchors, normals) & self._unoccluded(transforms, depth)
         return image, markers, visible
 
-    def skinned_anchors(self, transforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(30, 3) skinned dot centres and (30, 3) unit normals of their skinned triangles.
+    def _read(self) -> tuple[np.ndarray, np.ndarray]:
+        """(h, w, 3) uint8 BGR and (h, w) float32 window depth, row 0 at the top; one resolve."""
+        fbo = self._target._resolve()
+        w, h = self.size
+        rgb = np.frombuffer(fbo.read(components=3, alignment=1), dtype=np.uint8).reshape(h, w, 3)
+        depth = np.frombuffer(fbo.read(attachment=-1, components=1, dtype="f4", alignment=1), dtype=np.float32)
+        return cv2.cvtColor(rgb[::-1], cv2.COLOR_RGB2BGR), depth.reshape(h, w)[::-1]
+
+    def skinned_anchors(self, transforms: np.ndarray) -> np.ndarray:
+        """(30, 3) skinned dot centres.
 
         Each corner of an FP's triangle is skinned as the vertex shader skins it (``sum_k w_k
         T_k v``), then the barycentric coordinates place the dot's centre on the skinned triangle.
         """
         blend = np.einsum("fcj,jab->fcab", self._corner_weights, transforms)  # (30, 3, 4, 4)
         corners = np.einsum("fcab,fcb->fca", blend, self._corner_rest)[..., :3]  # (30, 3, 3)
-        anchors = np.einsum("fc,fcd->fd", self._bary, corners)
-        normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        return anchors, normals / np.linalg.norm(normals, axis=1, keepdims=True)
+        return np.einsum("fc,fcd->fd", self._bary, corners)
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, 2) pixel positions (integer = pixel centre) and (n,) window depths in [0, 1]."""
@@ -168,27 +190,27 @@ class GLMarkerRenderer:
         cos = np.einsum("fd,fd->f", normals, ray) / np.linalg.norm(ray, axis=1)
         return cos >= self.min_facing
 
-    def _unoccluded(self, anchors: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        """Whether the dot's centre and rim points are in front of the depth buffer (up to a tolerance)."""
-        depth = self._target.read_depth()
+    def _unoccluded(self, transforms: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """(30,) bool: at least :data:`MIN_VISIBLE_SHARE` of each dot's sample points (skinned as
+        the GPU skins them) lie on the rendered surface, not behind it, on a triangle that faces
+        the camera (not folding into a crease)."""
+        blend = np.einsum("scj,jab->scab", self._rim_weights, transforms)
+        corners = np.einsum("scab,scb->sca", blend, self._rim_rest)[..., :3]
+        points = np.einsum("sc,scd->sd", self._rim_bary, corners)
+        normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        ray = self.camera.eye - points
+        facing = np.einsum("sd,sd->s", normals, ray) > 0.1 * np.linalg.norm(normals, axis=1) * np.linalg.norm(ray, axis=1)
+        px, z = self.project(points)
         h, w = depth.shape
-        r = self._options.marker_radius
-        # rim points in each dot's tangent plane
-        a = np.cross(normals, [0.0, 0.0, 1.0])
-        a_len = np.linalg.norm(a, axis=1, keepdims=True)
-        a = np.where(a_len > 1e-9, a / np.maximum(a_len, 1e-12), [1.0, 0.0, 0.0])
-        b = np.cross(normals, a)
-        angles = np.linspace(0.0, 2.0 * np.pi, RIM_SAMPLES, endpoint=False)
-        rim = anchors[:, None] + r * (np.cos(angles)[None, :, None] * a[:, None] + np.sin(angles)[None, :, None] * b[:, None])
-        pts = np.concatenate([anchors[:, None], rim], axis=1).reshape(-1, 3)
-        px, z = self.project(pts)
         ix, iy = np.round(px[:, 0]).astype(int), np.round(px[:, 1]).astype(int)
         inside = (ix >= 0) & (iy >= 0) & (ix < w) & (iy < h)
-        buffer = np.ones(len(pts))
+        buffer = np.ones(len(points))
         buffer[inside] = depth[iy[inside], ix[inside]]
-        tolerance = self._eye_depth(z) - self._eye_depth(buffer)  # > 0: behind the surface
-        ok = inside & (tolerance <= 2.0 * r)
-        return ok.reshape(len(anchors), -1).all(axis=1)
+        behind = self._eye_depth(z) - self._eye_depth(buffer)
+        ok = inside & facing & (behind <= 0.5 * self._options.marker_radius)
+        seen = np.bincount(self._rim_fp, ok, minlength=len(FP_NAMES))
+        total = np.bincount(self._rim_fp, minlength=len(FP_NAMES))
+        return seen >= MIN_VISIBLE_SHARE * np.maximum(total, 1)
 
     def _eye_depth(self, window_z: np.ndarray) -> np.ndarray:
         near, far = self.camera.clip_planes()
@@ -199,3 +221,59 @@ class GLMarkerRenderer:
         """Free the GL objects."""
         self._target.release()
         self._renderer.release()
+
+
+def _patch_normals(rig: Rig, radius: float) -> np.ndarray:
+    """(30, 3) unit mean normal of the rest surface under each FP's dot (faces whose centroid lies
+    within twice the dot radius): the direction the dot as a whole faces, steadier than the normal
+    at its centre, which in a crease (eye and mouth corners) points into the crease."""
+    v, f = rig.vertices, rig.faces
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area_normals = np.cross(p1 - p0, p2 - p0)
+    centroids = (p0 + p1 + p2) / 3.0
+    normals = np.zeros((len(FP_NAMES), 3))
+    for k, fp in enumerate(rig.fp_positions):
+        near = np.sum((centroids - fp) ** 2, axis=1) <= (2.0 * radius) ** 2
+        near[rig.fp_triangles[k]] = True
+        normals[k] = area_normals[near].sum(axis=0)
+    return normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def _dot_samples(rig: Rig, radius: float, *, per_dot: int = RIM_SAMPLES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points on the rest skin in the outer half of each FP's dot, spread around it.
+
+    Returns (s,) FP index, (s,) triangle and (s, 3) barycentric coordinates of each point.
+    """
+    v, f = rig.vertices, rig.faces
+    steps = 16
+    a, b = np.meshgrid(np.arange(steps + 1), np.arange(steps + 1), indexing="ij")
+    keep = a + b <= steps
+    grid = np.column_stack([a[keep], b[keep], steps - a[keep] - b[keep]]) / steps  # (g, 3)
+    centroids = v[f].mean(axis=1)
+    edge = float(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).max())
+    out_fp, out_tri, out_bary = [], [], []
+    for k, fp in enumerate(rig.fp_positions):
+        near = np.flatnonzero(np.linalg.norm(centroids - fp, axis=1) <= radius + edge)
+        pts = np.einsum("gc,tcd->tgd", grid, v[f[near]])  # (t, g, 3)
+        d = np.linalg.norm(pts - fp, axis=2)
+        t_idx, g_idx = np.nonzero((d >= 0.5 * radius) & (d <= 0.95 * radius))
+        if len(t_idx) == 0:
+            continue
+        # spread around the dot: the points nearest to evenly spaced directions in its plane
+        normal = _patch_normals_one(v, f[near])
+        u = np.cross(normal, [0.0, 1.0, 0.0] if abs(normal[1]) < 0.9 else [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        w = np.cross(normal, u)
+        rel = pts[t_idx, g_idx] - fp
+        angle = np.arctan2(rel @ w, rel @ u)
+        bins = np.floor((angle + np.pi) / (2 * np.pi) * per_dot).astype(int) % per_dot
+        _, first = np.unique(bins, return_index=True)
+        out_fp.append(np.full(len(first), k))
+        out_tri.append(near[t_idx[first]])
+        out_bary.append(grid[g_idx[first]])
+    return np.concatenate(out_fp), np.concatenate(out_tri), np.concatenate(out_bary)
+
+
+def _patch_normals_one(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    n = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]).sum(axis=0)
+    return n / np.linalg.norm(n)

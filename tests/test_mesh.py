@@ -382,3 +382,45 @@ def test_validate_bad_shapes():
         validate_mesh(np.zeros((10, 3)), np.zeros((1, 4), int))
     with pytest.raises(MeshError, match="must be integers"):
         validate_mesh(np.zeros((10, 3)), np.full((1, 3), 0.5))
+
+
+_OBJ_CASES = {
+    "triangle": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    "crlf_quad": b"v 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nv 1 1 0\r\nf 1 2 4 3\r\n",
+    "uv": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n",
+    "uv_normals": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0 0\nvt 1 0 0\nvt 0 1 0\nvn 0 0 1\nf 1/1/1 2/2/1 3/3/1\n",
+    "normals_no_newline": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1",
+    "vertex_colours": b"v 0 0 0 1 0 0\nv 1 0 0 1 0 0\nv 0 1 0 1 0 0\nf 1 2 3\n",
+    "mixed_polygons": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nv 2 2 0\nf 1 2 3\nf 2 4 5 3\n",
+    "zero_index": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n",
+    "other_keys": b"mtllib a.mtl\no x\ng y\ns off\nusemtl m\nv 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nf 1 2 3\n",
+    "float_index": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1.5 2 3\n",
+    "comment_after_face": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 # c\n",
+    "mixed_corner_styles": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2 3/1\n",
+}
+
+
+@pytest.mark.parametrize("name", sorted(_OBJ_CASES))
+def test_fast_obj_parser_matches_line_by_line(name, monkeypatch):
+    """The whole-array OBJ parser gives exactly what the line-by-line one gives, or defers to it."""
+    from rigging import mesh as mesh_mod
+
+    data = _OBJ_CASES[name]
+
+    def parse():
+        try:
+            v, f, uv = mesh_mod._parse_obj(data, "x.obj")
+        except MeshError as exc:
+            return str(exc)
+        return v.tolist(), f.tolist(), None if uv is None else uv.tolist()
+
+    fast = parse()
+    monkeypatch.setattr(mesh_mod, "_parse_obj_fast", lambda _data: None)
+    assert fast == parse()
+
+
+def test_fast_obj_parser_takes_the_common_files():
+    from rigging import mesh as mesh_mod
+
+    assert mesh_mod._parse_obj_fast(_OBJ_CASES["uv_normals"]) is not None
+    assert mesh_mod._parse_obj_fast(_OBJ_CASES["float_index"]) is None

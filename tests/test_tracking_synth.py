@@ -51,7 +51,7 @@ def test_nuisances_and_seed(tmp_path):
 def test_synth_and_track_commands(tmp_path):
     video, truth, track = tmp_path / "m.mp4", tmp_path / "t.json", tmp_path / "track.json"
     assert main(["synth", "-o", str(video), "--truth", str(truth), "--size", "320x240", "--frames", "30",
-                 "--seed", "2", "--nuisances", "noise,occlusion", "--quiet"]) == 0
+                 "--seed", "2", "--nuisances", "noise,occlusion", "--renderer", "dots", "--quiet"]) == 0
     data = json.loads(truth.read_text())
     assert data["size"] == [320, 240] and len(data["frames"]) == 30
     assert main(["track", str(video), "-o", str(track), "--quiet"]) == 0

@@ -10,7 +10,7 @@ from tracking.tracker import FaceTracker, TrackerConfig
 SIZE = (480, 360)
 
 
-def _run(config, *, tracker_config=TrackerConfig(smoothing=None), target=None, marked=None):
+def _run(config, *, tracker_config=TrackerConfig(smoothing=None), target=GenericTarget(), marked=None):
     render = DotFaceRenderer(DEFAULT_FP_LAYOUT, config.size, seed=config.seed, marked=marked)
     frames = list(make_scene(config, render_frame=render).frames())
     tracker = FaceTracker(target, config=tracker_config)
@@ -42,7 +42,7 @@ def test_known_motion_is_recovered(clean_run):
 def test_zero_motion_gives_exactly_zero_offsets():
     render = DotFaceRenderer(DEFAULT_FP_LAYOUT, SIZE, seed=2)
     image, _, _ = render(np.zeros((30, 3)), np.eye(3), np.zeros(3))
-    tracker = FaceTracker()  # default smoothing on: it must keep zero exactly too
+    tracker = FaceTracker(GenericTarget())  # default smoothing on: it must keep zero exactly too
     results = [tracker.process(image.copy(), i / 30) for i in range(8)]
     assert all(not np.any(r.fp_offsets) for r in results)
     assert all(np.array_equal(r.head_rotation, np.eye(3)) for r in results)

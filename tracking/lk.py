@@ -18,6 +18,10 @@ import cv2
 import numpy as np
 
 
+#: Pyramid levels of the backward pass, started from the forward pass's start point.
+BACK_LEVELS = 1
+
+
 @dataclass(frozen=True)
 class LKParams:
     """Tuning of :class:`PyramidalLK`.
@@ -93,8 +97,11 @@ class PyramidalLK:
         fwd, st1, _ = cv2.calcOpticalFlowPyrLK(
             prev_img, next_img, pts, None, winSize=self._win, maxLevel=lvl, criteria=self._criteria
         )
+        # the way back starts at the start point: a good track has converged there already, so one
+        # level above the image is enough (a third of the cost of the full pyramid)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(
-            next_img, prev_img, fwd, None, winSize=self._win, maxLevel=lvl, criteria=self._criteria
+            next_img, prev_img, fwd, pts.copy(), winSize=self._win, maxLevel=min(lvl, BACK_LEVELS),
+            criteria=self._criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
         fb = np.linalg.norm(back.reshape(n, 2) - pts.reshape(n, 2), axis=1).astype(np.float64) * scale
         ok = (st1.ravel() == 1) & (st2.ravel() == 1)

@@ -9,9 +9,10 @@ comes from an injected renderer: any callable
         -> (image (h, w, 3) uint8 BGR, marker_2d (30, 2) float64 pixels, visibility (30,) bool)
 
 with a ``size`` attribute (w, h); the pose is ``posed = head_rotation @ (rest + fp_offsets) +
-head_translation`` in the rig's units. The GL renderer of a skinned rig (shaders/) plugs in here;
-:class:`DotFaceRenderer` is the pure-OpenCV fallback that needs no GL: a skin-coloured face with a
-dot at each FP.
+head_translation`` in the rig's units. A renderer may also say ``layout`` (30, 3) (its rest FPs),
+``pivot`` (3,) (the head centre the head turns about) and ``dot_radius_px``. The GL renderer of a
+skinned rig (:class:`shaders.synth_render.GLMarkerRenderer`) plugs in here; :class:`DotFaceRenderer`
+is the pure-OpenCV fallback that needs no GL: a skin-coloured face with a dot at each FP.
 
 Frame ``i`` is at ``t = i / fps``; motion blur averages sub-frames spread over the shutter around
 ``t``, so the truth at ``t`` is the centre of each blurred dot. The first ``neutral_frames`` frames
@@ -80,6 +81,10 @@ class SynthConfig:
         Occluders passing over the face (each hides some markers for some frames).
     expression_gain : float
         Peak weight of each expression unit.
+    active_units : float or None
+        Mean number of expression units active at once, each bump of weight going to a random
+        unit (for large unit sets such as MakeHuman's 34); None gives every unit its own bumps,
+        one per 2.5 s.
     """
 
     size: tuple[int, int] = (640, 480)
@@ -92,6 +97,7 @@ class SynthConfig:
     head_shift_iod: float = 0.3
     occlusions: int = 3
     expression_gain: float = 1.0
+    active_units: float | None = None
 
     def __post_init__(self) -> None:
         bad = set(self.nuisances) - set(NUISANCES)
@@ -202,11 +208,15 @@ def make_animation(
     start = config.neutral_frames / config.fps
     duration = max(config.frames / config.fps - start, 0.1)
     bumps = []
-    for unit in range(len(units)):
-        for _ in range(max(1, int(round(duration / 2.5)))):
-            length = rng.uniform(0.8, 2.0)
-            s = start + rng.uniform(0.3, max(duration - 0.5, 0.35))
-            bumps.append((unit, s, length, config.expression_gain * rng.uniform(0.5, 1.0)))
+    if config.active_units is None:
+        schedule = [unit for unit in range(len(units)) for _ in range(max(1, int(round(duration / 2.5))))]
+    else:  # bumps last 1.4 s on average
+        count = max(1, int(round(config.active_units * duration / 1.4)))
+        schedule = list(rng.integers(0, len(units), count))
+    for unit in schedule:
+        length = rng.uniform(0.8, 2.0)
+        s = start + rng.uniform(0.3, max(duration - 0.5, 0.35))
+        bumps.append((unit, s, length, config.expression_gain * rng.uniform(0.5, 1.0)))
     amp = np.deg2rad(config.head_rotation_deg)
     rot_terms = np.stack(
         [np.column_stack([amp * rng.uniform(0.3, 0.6, 2), rng.uniform(0.1, 0.5, 2), rng.uniform(0, 2 * np.pi, 2)]) for _ in range(3)]
@@ -515,10 +525,14 @@ def make_scene(
 ) -> SynthScene:
     """A scene from a config; ``render_frame`` defaults to :class:`DotFaceRenderer` on ``layout``.
 
-    ``layout`` (30, 3) is the rig's rest FPs (default the generic face); ``units`` (k, 30, 3) the
-    expression units in the same units (default :func:`make_expression_units`, seeded).
+    ``layout`` (30, 3) is the rig's rest FPs (default the renderer's ``layout``, else the generic
+    face); ``units`` (k, 30, 3) the expression units in the same units (default
+    :func:`make_expression_units`, seeded). The head turns about the renderer's ``pivot`` (default
+    the generic face's head centre, scaled to the layout's IOD).
     """
-    layout = np.asarray(DEFAULT_FP_LAYOUT if layout is None else layout, dtype=np.float64)
+    if layout is None:
+        layout = getattr(render_frame, "layout", DEFAULT_FP_LAYOUT)
+    layout = np.asarray(layout, dtype=np.float64)
     if layout.shape != (len(FP_NAMES), 3):
         raise ValueError(f"layout must be (30, 3); got {layout.shape}")
     if render_frame is None:
@@ -528,7 +542,8 @@ def make_scene(
     units = make_expression_units(layout, seed=config.seed) if units is None else np.asarray(units, dtype=np.float64)
     iod = float(np.linalg.norm(layout[fp_index("eye_outer_l")] - layout[fp_index("eye_outer_r")]))
     rng = np.random.default_rng(config.seed)
-    pivot = DEFAULT_HEAD_CENTRE * (iod / 0.09)
+    pivot = getattr(render_frame, "pivot", None)
+    pivot = DEFAULT_HEAD_CENTRE * (iod / 0.09) if pivot is None else np.asarray(pivot, dtype=np.float64)
     animation = make_animation(config, units, iod=iod, pivot=pivot, rng=rng)
     _, rest, _ = render_frame(np.zeros((len(FP_NAMES), 3)), np.eye(3), np.zeros(3))
     iod_px = float(np.linalg.norm(rest[fp_index("eye_outer_l")] - rest[fp_index("eye_outer_r")]))

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from rigging.reference import load_reference
 from rigging.rig import FP_NAMES, fp_index
 from tracking.filters import OneEuroFilter, OneEuroParams
 from tracking.headpose import (
@@ -33,7 +34,7 @@ from tracking.headpose import (
     project,
     remove_head_motion,
 )
-from tracking.layout import GenericTarget, Target, validate_target
+from tracking.layout import Target, validate_target
 from tracking.lk import LKParams, PyramidalLK
 from tracking.markers import (
     Assignment,
@@ -174,12 +175,13 @@ class FaceTracker:
     Parameters
     ----------
     target : object with ``.fp_positions`` (30, 3) and ``.iod``, optional
-        The rig to drive (a :class:`rigging.rig.Rig`); default :class:`tracking.layout.GenericTarget`.
+        The rig to drive (a :class:`rigging.rig.Rig`); default the built-in reference rig
+        (:func:`rigging.reference.load_reference`: offsets in metres on it).
     config : TrackerConfig
     """
 
     def __init__(self, target: Target | None = None, *, config: TrackerConfig = TrackerConfig()) -> None:
-        self.target = target if target is not None else GenericTarget()
+        self.target = target if target is not None else load_reference()
         self.target_fps, self.target_iod = validate_target(self.target)
         self.config = config
         self._lk = PyramidalLK(config.lk)

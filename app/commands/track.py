@@ -1,17 +1,18 @@
 """``easyrig track VIDEO -o TRACK.json [--rig RIG.glb]``: markers per frame and FP offsets.
 
-Without ``--rig`` the target is the generic face of :mod:`tracking.layout` (IOD 0.09 m, offsets
-in metres). ``--camera N`` tracks a webcam live until interrupted (Ctrl-C), then writes TRACK.json.
+Without ``--rig`` the target is the built-in reference rig (:func:`rigging.reference.load_reference`;
+offsets in metres on it, which ``easyrig render`` plays back on the reference). ``--camera N`` tracks a webcam live until interrupted (Ctrl-C), then writes TRACK.json.
 """
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import math
 
 from app.cliutil import progress_bar, write_json_atomic
 from rigging.errors import EasyrigError
+from rigging.reference import load_reference
+from rigging.rigfile import read_rig
 from tracking.filters import OneEuroParams
 from tracking.headpose import CAMERA_DISTANCE_IOD
 from tracking.markers import load_assignment
@@ -31,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("video", nargs="?", help="video file or folder of images")
     p.add_argument("-o", "--output", help="TRACK.json to write")
-    p.add_argument("--rig", help="target rig (.glb); default: a generic face with IOD 0.09 m (offsets in metres)")
+    p.add_argument("--rig", help="target rig (.glb); default: the built-in reference rig (offsets in metres)")
     p.add_argument("--camera", type=int, metavar="N", help="track webcam N live until interrupted")
     p.add_argument("--list-cameras", action="store_true", help="list the cameras that open, then exit")
     p.add_argument("--assignment", help='JSON {"markers": {FP name: [x, y] on the first frame}} overriding automatic assignment')
@@ -51,17 +52,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def load_target(path: str | None):
-    """The rig to drive: a .glb through rigging.rigfile, or None for the generic face."""
-    if path is None:
-        return None
-    try:
-        rigfile = importlib.import_module("rigging.rigfile")
-    except ImportError:
-        raise EasyrigError(f"{path}: reading rig files needs rigging.rigfile, which this build lacks; track without --rig") from None
-    for name in ("load_rig", "read_rig", "load"):
-        if hasattr(rigfile, name):
-            return getattr(rigfile, name)(path)
-    raise EasyrigError(f"{path}: rigging.rigfile has no rig reader; track without --rig")
+    """The rig to drive: a .glb read by :func:`rigging.rigfile.read_rig`, or the reference rig."""
+    return load_reference() if path is None else read_rig(path)
 
 
 def run(args: argparse.Namespace) -> int:
