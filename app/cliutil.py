@@ -35,10 +35,11 @@ def progress_bar(desc: str, *, quiet: bool = False) -> tuple[Callable[[str, floa
         return (lambda stage, fraction: None), (lambda: None)
     from tqdm import tqdm
 
-    bar = tqdm(total=100, desc=desc, unit="%", leave=False, bar_format="{desc}: {bar} {n:.0f}% {postfix}")
+    bar = tqdm(total=100, desc=desc, leave=False, bar_format="{desc} {bar} {n:.0f}%")
 
     def update(stage: str, fraction: float) -> None:
+        bar.set_description_str(f"{desc}: {stage:<12}", refresh=False)
         bar.n = max(0.0, min(100.0, 100.0 * float(fraction)))
-        bar.set_postfix_str(stage, refresh=True)
+        bar.refresh()
 
     return update, bar.close

@@ -69,14 +69,10 @@ LIP_UPPER_MARGIN_IOD = 0.03
 LIP_LOWER_MARGIN_IOD = 0.1
 #: The geodesic search covers the target vertices within this distance (IOD) of the lip FPs.
 LIP_REGION_IOD = 0.6
-import os as _os
-_SEED_MODE = _os.environ.get('LIPSEED', 'fp')
-LIP_CORE = float(_os.environ.get('LIPCORE', '0.5'))
 
 
 def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray, iod: float, *,
-              region_iod: float = LIP_REGION_IOD, trusted: tuple[np.ndarray, np.ndarray] | None = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              region_iod: float = LIP_REGION_IOD) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Geodesic distances from the upper and from the lower lip FPs on the target's mouth region.
 
     Returns (vertex ids (k,), g_upper (k,), g_lower (k,)): the vertices within ``region_iod`` of a
@@ -110,13 +106,6 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
     src = reached[nn]
     k = len(_UPPER)
     su, sl = src[:k], src[k:]
-    if trusted is not None:
-        # Lip FPs whose vertex sits on the other lip (by the transferred weights) are left out.
-        tu, tl = np.asarray(trusted[0], bool), np.asarray(trusted[1], bool)
-        if tu.any():
-            su = su[tu]
-        if tl.any():
-            sl = sl[tl]
     gu = dijkstra(g, directed=False, indices=su, limit=2 * region_iod * iod, min_only=True)
     gl = dijkstra(g, directed=False, indices=sl, limit=2 * region_iod * iod, min_only=True)
     return near, gu / iod, gl / iod
@@ -157,17 +146,7 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
         return dense, 0
     w = dense[touched].copy()
     wu, wl = w[:, _UPPER].sum(1), w[:, _LOWER].sum(1)
-    trusted = None
-    if _SEED_MODE == "check":
-        from scipy.spatial import cKDTree
-
-        # The side of each lip FP by the transferred weights at the face vertex nearest it.
-        rows_v = vertex_of[touched]
-        _, nn = cKDTree(np.asarray(vertices)[rows_v]).query(fp_positions[np.r_[_UPPER, _LOWER] - 1])
-        side_up = wu[nn] >= wl[nn]
-        k = len(_UPPER)
-        trusted = (side_up[:k], ~side_up[k:])
-    near, gu, gl = lip_sides(vertices, faces, fp_positions, iod, trusted=trusted)
+    near, gu, gl = lip_sides(vertices, faces, fp_positions, iod)
     pos = np.full(len(vertices), -1, dtype=np.int64)
     pos[near] = np.arange(len(near))
     upper = wu >= wl  # where the geodesics do not decide: the side holding more lip weight
