@@ -7,7 +7,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
+
+# OpenCV logs its own warnings (a camera index that does not open, ...) to stderr; easyrig reports
+# those itself in one line, so keep OpenCV to errors unless the user asks otherwise.
+os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 from app.commands import COMMANDS
 from rigging.errors import EasyrigError

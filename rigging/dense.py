@@ -151,6 +151,11 @@ def closest_projector(vertices: np.ndarray, faces: np.ndarray) -> "ClosestProjec
 _SAMPLE_BARY = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
 
 
+#: :class:`ClosestProjector` answers exactly (the slower full search) for points farther from the
+#: surface than this share of the longest edge of the triangle found.
+FAR_SHARE = 0.5
+
+
 class ClosestProjector:
     """(Nearly) closest point on a fixed source mesh, fast for many queries.
 
@@ -158,7 +163,8 @@ class ClosestProjector:
     triangle's edge neighbours (4 candidates) and returns the closest point among them. Where the
     exact closest triangle is another one around a vertex, the point returned lies on an edge next
     to it (off by a fraction of a triangle): harmless for weight transfer, whose correspondences are
-    only as good as the registration.
+    only as good as the registration. Points far from the surface (:data:`FAR_SHARE`) take the exact
+    search of :class:`rigging.geometry.SurfaceLocator`.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
@@ -168,6 +174,9 @@ class ClosestProjector:
         self.sample_tri = np.repeat(np.arange(len(self.f)), len(_SAMPLE_BARY))
         self.tree = cKDTree(pts)
         self.cand = _edge_neighbours(self.f)  # (m, 4)
+        t = self.v[self.f]
+        self.size = np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2).max(1)  # longest edge (m,)
+        self._exact = None
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(k, 3) -> (triangle (k,), closest point (k, 3))."""
@@ -185,7 +194,16 @@ class ClosestProjector:
         d = ((cl - pp) ** 2).sum(1).reshape(len(p), m)
         best = np.argmin(d, axis=1)
         rows = np.arange(len(p)) * m + best
-        return cand[np.arange(len(p)), best], cl[rows]
+        tri, point = cand[np.arange(len(p)), best], cl[rows]
+        # Far from the surface (over half a triangle), the nearest sample can belong to another
+        # sheet: those few points take the exact search.
+        far = d[np.arange(len(p)), best] > (FAR_SHARE * self.size[tri]) ** 2
+        if far.any():
+            if self._exact is None:
+                self._exact = SurfaceLocator(self.v, self.f)
+            c2, t2, _, _ = self._exact.query(p[far])
+            tri[far], point[far] = t2, c2
+        return tri, point
 
 
 def _edge_neighbours(faces: np.ndarray) -> np.ndarray:

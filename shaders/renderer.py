@@ -82,6 +82,9 @@ class DrawOptions:
         hide with the skin: a marked face for tracking tests.
     marker_fps : tuple of str, optional
         FPs that carry a dot (default all).
+    marker_positions : tuple of (x, y, z), optional
+        Rest positions of the dots, one per name of ``marker_fps`` (default: the FPs' rest
+        positions); a marker painted on smooth skin next to its FP rather than on it.
     marker_color : (3,) float
         Ink colour, linear RGB.
     """
@@ -98,6 +101,7 @@ class DrawOptions:
     point_size: float = 9.0
     marker_radius: float = 0.0
     marker_fps: tuple[str, ...] | None = None
+    marker_positions: tuple[tuple[float, float, float], ...] | None = None
     marker_color: tuple[float, float, float] = MARKER_COLOR
 
 
@@ -513,7 +517,13 @@ class RigRenderer:
         if len(names) > MAX_MARKERS:
             raise ValueError(f"at most {MAX_MARKERS} marker dots; got {len(names)}")
         rest = np.zeros((MAX_MARKERS, 3), dtype=np.float32)
-        rest[: len(names)] = rig.fp_positions[[fp_index(n) for n in names]]
+        if options.marker_positions is None:
+            rest[: len(names)] = rig.fp_positions[[fp_index(n) for n in names]]
+        else:
+            given = np.asarray(options.marker_positions, dtype=np.float64)
+            if given.shape != (len(names), 3):
+                raise ValueError(f"marker_positions must be ({len(names)}, 3), one per marked FP; got shape {given.shape}")
+            rest[: len(names)] = given
         program["n_markers"].value = len(names)
         program["marker_rest"].write(rest.tobytes())
         program["marker_radius"].value = float(options.marker_radius)

@@ -8,11 +8,17 @@ dark ink dot on the skin at each marked FP (``shade.frag``: a disc on the rest s
 stretches, foreshortens and hides with the skin), and returns
 
 - the BGR image, row 0 at the top;
-- ``marker_2d`` (30, 2): the projection of each dot's centre, the skin point under the FP's rest
-  position (its triangle and barycentric coordinates, skinned on the CPU exactly as the GPU skins
-  the three corners), in pixel coordinates whose integer values are pixel centres (OpenCV's);
+- ``marker_2d`` (30, 2): the projection of each dot's centre, its *marker site* (its triangle and
+  barycentric coordinates, skinned on the CPU exactly as the GPU skins the three corners), in pixel
+  coordinates whose integer values are pixel centres (OpenCV's);
 - ``visibility`` (30,): a marked FP whose dot faces the camera (cosine above ``min_facing``) and
   is not behind the rendered surface anywhere on its rim (depth buffer).
+
+Marker sites (:func:`marker_sites`): a performer's marker sits on skin next to a crease, not in it,
+so the dots of the FPs in creases (:data:`CREASE_FPS`: eye corners, lid margins, nostril wings,
+mouth corners) are painted at a nearby point of smooth, camera-facing rest skin, at most
+:data:`SITE_REACH_IOD` from the FP; the others on the FP's own anchor. The FP offsets stay the FPs'
+own: a tracker takes each site's motion for its FP's.
 
 The camera looks at the rest face from +Z (DESIGN.md: the face looks toward +Z), a pinhole at
 ``camera_distance_iod`` IODs, its field of view set so the FPs' height takes ``face_height`` of the
@@ -26,7 +32,7 @@ import cv2
 import moderngl
 import numpy as np
 
-from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_offsets_to_transforms
+from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index, fp_offsets_to_transforms
 from shaders.camera import OrbitCamera
 from shaders.renderer import DrawOptions, OffscreenTarget, RigRenderer
 
@@ -46,6 +52,27 @@ MIN_VISIBLE_SHARE = 0.9
 
 #: Sample points per dot for the occlusion test.
 RIM_SAMPLES = 32
+
+#: FPs that lie in a crease of the reference face (lid margins, canthi, nostril wings, lip-slit
+#: ends): a dot painted on them folds into the crease, its centroid off by pixels.
+CREASE_FPS = (
+    "eye_inner_l", "eye_inner_r", "eye_outer_l", "eye_outer_r",
+    "eyelid_upper_l", "eyelid_upper_r", "eyelid_lower_l", "eyelid_lower_r",
+    "nostril_l", "nostril_r", "mouth_corner_l", "mouth_corner_r",
+)
+
+#: How far a marker site may lie from its FP, IODs: 0.05 IOD (4 mm) keeps its motion close to
+#: the FP's while leaving the crease.
+SITE_REACH_IOD = 0.05
+
+#: Weights of the marker-site score: 1 - flatness (|sum of area normals| / sum of their lengths
+#: over the dot's patch) + FACING_WEIGHT (1 - the patch normal's z) + DISTANCE_WEIGHT distance /
+#: reach: flat skin first, then skin facing the camera (+Z), then nearness to the FP.
+SITE_FACING_WEIGHT = 0.5
+SITE_DISTANCE_WEIGHT = 0.3
+
+#: Candidate points per triangle edge when searching a marker site (a barycentric grid).
+SITE_GRID_STEPS = 4
 
 
 class GLMarkerRenderer:
@@ -104,6 +131,9 @@ class GLMarkerRenderer:
         if rig.fp_triangles is None or rig.fp_barycentric is None:
             raise ValueError("the rig has no FP anchors (fp_triangles, fp_barycentric); GL marker videos need them")
         self.min_facing = float(min_facing)
+        radius_rest = dot_radius_iod * self.iod
+        self.site_triangles, self.site_barycentric = marker_sites(rig, radius_rest)
+        self.sites = np.einsum("fc,fcd->fd", self.site_barycentric, rig.vertices[rig.faces[self.site_triangles]])
         w, h = self.size
         fps = rig.fp_positions
         centre = 0.5 * (fps.min(0) + fps.max(0))
@@ -118,17 +148,18 @@ class GLMarkerRenderer:
         self._options = DrawOptions(
             marker_radius=dot_radius_iod * self.iod,
             marker_fps=tuple(n for n, m in zip(FP_NAMES, self.marked) if m),
+            marker_positions=tuple(tuple(float(c) for c in p) for p in self.sites[self.marked]),
         )
         # the anchors: the three corners of each FP's triangle, their dense weights, barycentrics
-        corners = rig.faces[rig.fp_triangles]  # (30, 3)
+        corners = rig.faces[self.site_triangles]  # (30, 3)
         self._corner_rest = np.concatenate([rig.vertices[corners], np.ones((len(FP_NAMES), 3, 1))], axis=2)
         dense = np.zeros((len(FP_NAMES), 3, len(JOINT_NAMES)))
         np.add.at(dense, (np.arange(len(FP_NAMES))[:, None, None], np.arange(3)[None, :, None], rig.joints[corners]),
                   rig.weights[corners])
         self._corner_weights = dense
-        self._bary = rig.fp_barycentric
-        self._rest_normals = _patch_normals(rig, dot_radius_iod * self.iod)
-        self._rim_fp, rim_tri, self._rim_bary = _dot_samples(rig, dot_radius_iod * self.iod)
+        self._bary = self.site_barycentric
+        self._rest_normals = _patch_normals(rig, self.sites, self.site_triangles, radius_rest)
+        self._rim_fp, rim_tri, self._rim_bary = _dot_samples(rig, self.sites, radius_rest)
         rim_corners = rig.faces[rim_tri]
         self._rim_rest = np.concatenate([rig.vertices[rim_corners], np.ones(rim_corners.shape + (1,))], axis=2)
         self._rim_weights = np.zeros(rim_corners.shape + (len(JOINT_NAMES),))
@@ -223,8 +254,56 @@ class GLMarkerRenderer:
         self._renderer.release()
 
 
-def _patch_normals(rig: Rig, radius: float) -> np.ndarray:
-    """(30, 3) unit mean normal of the rest surface under each FP's dot (faces whose centroid lies
+def marker_sites(rig: Rig, dot_radius: float, *, reach_iod: float = SITE_REACH_IOD) -> tuple[np.ndarray, np.ndarray]:
+    """Where each FP's marker dot is painted: (30,) triangle and (30, 3) barycentric coordinates.
+
+    FPs outside :data:`CREASE_FPS` keep their anchor (``rig.fp_triangles``, ``rig.fp_barycentric``).
+    For a crease FP, candidate points (a barycentric grid on every rest triangle within reach) are
+    scored by the flatness and camera-facing of the skin under a dot there and by their distance to
+    the FP (:data:`SITE_FACING_WEIGHT`, :data:`SITE_DISTANCE_WEIGHT`); the best wins. Deterministic:
+    a function of the rest mesh alone.
+    """
+    v, f = rig.vertices, rig.faces
+    tris = np.array(rig.fp_triangles, dtype=np.int64).copy()
+    bary = np.array(rig.fp_barycentric, dtype=np.float64).copy()
+    reach = reach_iod * rig.iod
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area_normals = np.cross(p1 - p0, p2 - p0)
+    lengths = np.linalg.norm(area_normals, axis=1)
+    centroids = (p0 + p1 + p2) / 3.0
+    edge = float(np.linalg.norm(p1 - p0, axis=1).max())
+    n = SITE_GRID_STEPS
+    a, b = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    keep = a + b <= n
+    grid = np.column_stack([a[keep], b[keep], n - a[keep] - b[keep]]) / n  # (g, 3)
+    patch = 1.5 * dot_radius
+    for name in CREASE_FPS:
+        k = fp_index(name)
+        fp = rig.fp_positions[k]
+        near = np.flatnonzero(np.linalg.norm(centroids - fp, axis=1) <= reach + edge)
+        pts = np.einsum("gc,tcd->tgd", grid, v[f[near]]).reshape(-1, 3)
+        owner = np.repeat(near, len(grid))
+        which = np.tile(np.arange(len(grid)), len(near))
+        dist = np.linalg.norm(pts - fp, axis=1)
+        inside = dist <= reach
+        pts, owner, which, dist = pts[inside], owner[inside], which[inside], dist[inside]
+        # the dot's patch: faces whose centroid lies within 1.5 dot radii of the candidate
+        local = np.flatnonzero(np.linalg.norm(centroids - fp, axis=1) <= reach + patch + edge)
+        d2 = ((centroids[local][None] - pts[:, None]) ** 2).sum(-1)  # (c, l)
+        w = (d2 <= patch**2).astype(np.float64)
+        summed = w @ area_normals[local]
+        total = w @ lengths[local]
+        norm = np.linalg.norm(summed, axis=1)
+        flat = np.where(total > 0, norm / np.maximum(total, 1e-300), 0.0)
+        facing = np.where(norm > 0, summed[:, 2] / np.maximum(norm, 1e-300), -1.0)
+        score = (1.0 - flat) + SITE_FACING_WEIGHT * (1.0 - facing) + SITE_DISTANCE_WEIGHT * dist / reach
+        best = int(np.argmin(score))
+        tris[k], bary[k] = owner[best], grid[which[best]]
+    return tris, bary
+
+
+def _patch_normals(rig: Rig, sites: np.ndarray, triangles: np.ndarray, radius: float) -> np.ndarray:
+    """(30, 3) unit mean normal of the rest surface under each marker's dot (faces whose centroid lies
     within twice the dot radius): the direction the dot as a whole faces, steadier than the normal
     at its centre, which in a crease (eye and mouth corners) points into the crease."""
     v, f = rig.vertices, rig.faces
@@ -232,15 +311,16 @@ def _patch_normals(rig: Rig, radius: float) -> np.ndarray:
     area_normals = np.cross(p1 - p0, p2 - p0)
     centroids = (p0 + p1 + p2) / 3.0
     normals = np.zeros((len(FP_NAMES), 3))
-    for k, fp in enumerate(rig.fp_positions):
+    for k, fp in enumerate(sites):
         near = np.sum((centroids - fp) ** 2, axis=1) <= (2.0 * radius) ** 2
-        near[rig.fp_triangles[k]] = True
+        near[triangles[k]] = True
         normals[k] = area_normals[near].sum(axis=0)
     return normals / np.linalg.norm(normals, axis=1, keepdims=True)
 
 
-def _dot_samples(rig: Rig, radius: float, *, per_dot: int = RIM_SAMPLES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points on the rest skin in the outer half of each FP's dot, spread around it.
+def _dot_samples(rig: Rig, sites: np.ndarray, radius: float, *, per_dot: int = RIM_SAMPLES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points on the rest skin in the outer half of each marker's dot (about ``sites`` (30, 3)),
+    spread around it.
 
     Returns (s,) FP index, (s,) triangle and (s, 3) barycentric coordinates of each point.
     """
@@ -252,7 +332,7 @@ def _dot_samples(rig: Rig, radius: float, *, per_dot: int = RIM_SAMPLES) -> tupl
     centroids = v[f].mean(axis=1)
     edge = float(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).max())
     out_fp, out_tri, out_bary = [], [], []
-    for k, fp in enumerate(rig.fp_positions):
+    for k, fp in enumerate(sites):
         near = np.flatnonzero(np.linalg.norm(centroids - fp, axis=1) <= radius + edge)
         pts = np.einsum("gc,tcd->tgd", grid, v[f[near]])  # (t, g, 3)
         d = np.linalg.norm(pts - fp, axis=2)
