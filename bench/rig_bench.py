@@ -34,6 +34,12 @@ def fp_error(pred: np.ndarray, true: np.ndarray) -> float:
     return float(np.linalg.norm(pred - true, axis=1).mean() / iod)
 
 
+def fp_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """(30,) each FP's |predicted - true| / IOD."""
+    iod = np.linalg.norm(true[fp_index("eye_outer_l")] - true[fp_index("eye_outer_r")])
+    return np.linalg.norm(pred - true, axis=1) / iod
+
+
 def paper_error(pred: np.ndarray, true: np.ndarray) -> float:
     diag = np.linalg.norm(np.ptp(true, axis=0))
     return float(np.linalg.norm(pred - true, axis=1).sum() / diag)
@@ -128,7 +134,7 @@ def baseline_nricp(ref: Rig, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, 
 # --------------------------------------------------------------------------------- runs
 
 def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
-    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "bleed": [], "time": [], "names": []} for m in methods}
+    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "bleed": [], "time": [], "names": [], "per_fp": []} for m in methods}
     for face in faces:
         mesh = Mesh(face.vertices, face.faces)
         for m in methods:
@@ -143,6 +149,7 @@ def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
             dt = time.perf_counter() - t
             e = res[m]
             e["fp"].append(fp_error(fp, face.fp_true))
+            e["per_fp"].append(fp_errors(fp, face.fp_true))
             e["paper"].append(paper_error(fp, face.fp_true))
             e["weight"].append(weight_error(dense, face.weights_true))
             e["deform"].extend(deformation_ratios(face, dense))
@@ -164,6 +171,18 @@ def print_accuracy(res) -> None:
               f"{int(np.sum(e['bleed'])):>9d} {np.median(e['time']):>7.2f}")
     worst = {m: e["names"][int(np.argmax(e["fp"]))] for m, e in res.items()}
     print("worst face per method:", worst)
+
+
+def print_per_fp(res) -> None:
+    print()
+    ms = list(res)
+    print(f"{'FP error / IOD %':<16} " + " ".join(f"{m + ' med':>12} {'p90':>6}" for m in ms))
+    for i, n in enumerate(FP_NAMES):
+        cols = []
+        for m in ms:
+            e = np.array(res[m]["per_fp"])[:, i] * 100
+            cols.append(f"{np.median(e):>12.2f} {np.quantile(e, 0.9):>6.2f}")
+        print(f"{n:<16} " + " ".join(cols))
 
 
 def speed_table(ref, seed: int) -> None:
@@ -205,16 +224,21 @@ def main(argv=None) -> int:
     ap.add_argument("--faces", type=int, default=40)
     ap.add_argument("--variants", nargs="+", default=list(QUICK_VARIANTS))
     ap.add_argument("--methods", nargs="+", default=["paper", "full", "similarity", "nricp"])
+    ap.add_argument("--seed-start", type=int, default=SEEDS_START,
+                    help="first seed (development: 100; the final benchmark: 0)")
+    ap.add_argument("--per-fp", action="store_true", help="also print each FP's median / p90 error")
     ap.add_argument("--no-speed", action="store_true")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", category=UserWarning)
     ref = default_reference()
-    seeds = range(SEEDS_START, SEEDS_START + args.faces)
+    seeds = range(args.seed_start, args.seed_start + args.faces)
     print(f"{args.faces} faces (seeds {seeds.start}..{seeds.stop - 1}) x {len(args.variants)} variants: "
           f"{', '.join(args.variants)}")
     faces = eval_set(seeds, args.variants, reference=ref, units=FIXTURE_UNITS)
     res = evaluate(faces, ref, args.methods)
     print_accuracy(res)
+    if args.per_fp:
+        print_per_fp(res)
     if not args.no_speed:
         speed_table(ref, SEEDS_START)
     return 0

@@ -20,6 +20,7 @@ frame in, FP offsets out), median and 95th percentile.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
@@ -43,12 +44,11 @@ ALL = frozenset(NUISANCES)
 ACCURACY_VIDEOS = (
     ("dots", 1001, ALL, {}),
     ("dots", 1002, ALL, {}),
-    ("dots", 1003, frozenset({"light", "noise"}), {}),
-    ("dots", 1005, frozenset({"noise", "occlusion"}), {"occlusions": 6}),
-    ("dots", 1006, ALL, {"head_rotation_deg": 18.0}),
     ("gl", 1011, ALL, {}),
     ("gl", 1012, frozenset({"light", "noise", "occlusion"}), {"head_shift_iod": 0.5}),
     ("gl", 1013, frozenset({"blur", "compression", "occlusion"}), {"head_rotation_deg": 18.0}),
+    ("gl", 1014, ALL, {"occlusions": 6}),
+    ("gl", 1015, frozenset({"light", "noise", "compression"}), {}),
 )
 
 #: An FP whose true motion spans less than this (IODs) over a video is left out of the FP offset
@@ -122,7 +122,8 @@ def speed(video: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=150, help="frames per video (default 150)")
-    parser.add_argument("--keep", help="write the videos and truths here instead of a temporary folder")
+    parser.add_argument("--keep", help="write the videos and truths here instead of a temporary folder; a video "
+                        "whose truth is already there (same seed, renderer and frame count) is reused")
     args = parser.parse_args(argv)
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -130,12 +131,17 @@ def main(argv: list[str] | None = None) -> int:
         folder.mkdir(parents=True, exist_ok=True)
         rows, all_err, all_fp, events, found = [], [], [], 0, 0
         for kind, seed, nuisances, extra in ACCURACY_VIDEOS:
-            video = folder / f"acc_{kind}_{seed}.mp4"
+            video = folder / f"acc_{kind}_{seed}_{args.frames}.mp4"
+            truth_path = video.with_suffix(".json")
             config = SynthConfig(frames=args.frames, seed=seed, nuisances=nuisances, active_units=ACTIVE_UNITS, **extra)
-            render, units = make_renderer(kind, config.size, seed=seed)
-            truth = synthesize(video, config, render_frame=render, units=units)
-            if hasattr(render, "release"):
-                render.release()
+            if args.keep and truth_path.exists() and video.exists():
+                truth = json.loads(truth_path.read_text())
+            else:
+                render, units = make_renderer(kind, config.size, seed=seed)
+                truth = synthesize(video, config, render_frame=render, units=units)
+                if hasattr(render, "release"):
+                    render.release()
+                truth_path.write_text(json.dumps(truth))
             tracker = FaceTracker()
             with FileSource(video) as source:
                 run = track_source(source, tracker)

@@ -19,6 +19,11 @@ from rigging.geometry import SurfaceLocator
 #: the face and follow ``head`` (the paper: "the distance between the two eyes is a good value").
 CROP_IOD = 1.0
 
+#: Above this many face vertices, the warp is evaluated at this many of them and its displacement
+#: interpolated at the rest (:func:`warp_points`): the warp is smooth on the scale of the landmark
+#: spacing, far coarser than a dense mesh's vertices.
+WARP_SAMPLES = 10000
+
 #: Angular resolution of the spherical projection map (pixels over 180 degrees).
 SPHERE_PIXELS = 512
 
@@ -53,6 +58,24 @@ def crop_to_face(vertices: np.ndarray, landmarks: np.ndarray, iod: float, *, rad
     d, _ = cKDTree(landmarks).query(vertices, distance_upper_bound=radius_iod * iod)
     d = d / iod
     return d < radius_iod, d
+
+
+def warp_points(warp, points: np.ndarray, *, max_points: int = WARP_SAMPLES, seed: int = 0) -> np.ndarray:
+    """``warp(points)`` (k, 3), exactly up to ``max_points`` points; beyond, the displacement
+    ``warp(x) - x`` is evaluated at ``max_points`` of them (seeded choice) and interpolated at the
+    others by inverse-distance weighting of their 4 nearest evaluated points."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) <= max_points:
+        return np.asarray(warp(p), dtype=np.float64)
+    pick = np.sort(np.random.default_rng(seed).choice(len(p), max_points, replace=False))
+    disp = np.asarray(warp(p[pick]), dtype=np.float64) - p[pick]
+    d, nn = cKDTree(p[pick]).query(p, k=4)
+    w = 1.0 / np.maximum(d, 1e-12)
+    exact = d[:, 0] < 1e-12
+    w[exact] = 0.0
+    w[exact, 0] = 1.0
+    w /= w.sum(1, keepdims=True)
+    return p + np.einsum("kn,knd->kd", w, disp[nn])
 
 
 class SphericalProjector:

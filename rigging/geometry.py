@@ -66,7 +66,8 @@ def _closest_barycentric(p, a, b, c) -> tuple[np.ndarray, np.ndarray, np.ndarray
         w0 = np.where(m, 1 - t, w0)
         w1 = np.where(m, t, w1)
         w2 = np.where(m, 0.0, w2)
-    for corner, m in ((2, (d6 >= 0) & (d4 <= d6)), (1, (d3 >= 0) & (d5 <= d3)), (0, (d1 <= 0) & (d2 <= 0))):
+    # Vertex regions (Ericson: b when d3 >= 0 and d4 <= d3, c when d6 >= 0 and d5 <= d6).
+    for corner, m in ((2, (d6 >= 0) & (d5 <= d6)), (1, (d3 >= 0) & (d4 <= d3)), (0, (d1 <= 0) & (d2 <= 0))):
         w0 = np.where(m, 1.0 if corner == 0 else 0.0, w0)
         w1 = np.where(m, 1.0 if corner == 1 else 0.0, w1)
         w2 = np.where(m, 1.0 if corner == 2 else 0.0, w2)

@@ -5,7 +5,7 @@ Stages (each reported to ``progress(stage, fraction)`` and timed in the report):
 ``frame``      similarity target -> reference frame without landmarks (:mod:`rigging.frame`)
 ``depth``      frontal depth images of both in that frame (:mod:`rigging.depth`)
 ``landmarks``  the watershed descriptor sequence (:mod:`rigging.landmarks`)
-``refine``     (full method) non-rigid ICP seeded by the landmarks (:mod:`rigging.refine`)
+``refine``     (full method) dense non-rigid ICP of the reference face (:mod:`rigging.refine`)
 ``fps``        FP transfer by the final warp, snapped to the target surface (paper 5.2)
 ``dense``      crop, warp, project onto the source (paper 6.1, :mod:`rigging.dense`)
 ``weights``    IDW, lip conflicts, blend into ``head``, rigid parts (paper 6.2, :mod:`rigging.weights`)
@@ -316,7 +316,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     inside &= skin_v
     idx = np.flatnonzero(inside)
     warped = np.zeros_like(v)
-    warped[idx] = inv(v[idx])
+    warped[idx] = dense_mod.warp_points(inv, v[idx])
     if projection == "spherical":
         tri, point, _ = rc.sphere.project(warped[idx])
     else:

@@ -1,6 +1,13 @@
-"""Refinement after the paper's registration: a non-rigid ICP seeded by the landmark warp.
+"""Refinement after the paper's registration.
 
-The first trial (DESIGN.md) found FPs on smooth skin placed only by the global warp. Here the warp
+:func:`mesh_nicp` (used by the ``full`` pipeline): a dense non-rigid ICP of the reference face mesh
+itself (Amberg et al. 2007 in spirit, with per-vertex displacements under an edge-stiffness term,
+point-to-point pairs both ways, coarse-to-fine stiffness), started at the similarity frame. A start
+at the landmark warp measured worse (dev seeds 100-103, 5 variants: median FP error 4.2 % against
+2.8 %): the watershed landmarks pull the fit into the wrong basin, so they only steer the crop now.
+:class:`MeshWarp` carries points by the deformed reference triangles (and back).
+
+:func:`nonrigid_icp` (kept for experiments): the earlier RBF refinement. The first trial (DESIGN.md) found FPs on smooth skin placed only by the global warp. Here the warp
 is refined by rounds of: warp the reference face samples, pair them with the closest target surface
 points (and each target face sample with its closest warped reference sample, so that both surfaces
 pull), drop pairs that are far or whose normals disagree, and refit a smooth RBF (Gaussian kernel on
@@ -162,11 +169,11 @@ class MeshWarp:
         return out
 
 
-def smooth_warp(src: np.ndarray, dst: np.ndarray, iod: float, *, centers: int = 150, sigma: float = 0.35,
-                smoothing: float = 1e-2) -> RBFWarp:
+def smooth_warp(src: np.ndarray, dst: np.ndarray, iod: float, *, centers: int = 100, sigma: float = 0.35,
+                smoothing: float = 1e-2, pairs: int = 1200) -> RBFWarp:
     """A smooth Gaussian RBF through dense pairs (for extrapolation beyond the deformed patch)."""
     cidx = farthest_point_subset(src, centers)
-    sub = np.random.default_rng(0).choice(len(src), min(len(src), 2000), replace=False)
+    sub = np.random.default_rng(0).choice(len(src), min(len(src), pairs), replace=False)
     return RBFWarp(src[sub], dst[sub], kernel="gaussian", sigma=sigma * iod, centers=src[cidx], smoothing=smoothing)
 
 
@@ -309,8 +316,8 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
             a = a + lw * btb
             b = b + lw * bta
         x = _pcg(a.tocsr(), b, x, tol=1e-5)
-    _, _, _, d = tar_locator.query(x)
-    return x, float(np.median(d) / iod)
+    # residual: the last round's exact closest distances (before its small final step)
+    return x, float(np.median(d[w > 0]) / iod) if (w > 0).any() else float("inf")
 
 
 _SUBMESH: dict = {}

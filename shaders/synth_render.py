@@ -68,8 +68,12 @@ SITE_REACH_IOD = 0.05
 #: Weights of the marker-site score: 1 - flatness (|sum of area normals| / sum of their lengths
 #: over the dot's patch) + FACING_WEIGHT (1 - the patch normal's z) + DISTANCE_WEIGHT distance /
 #: reach: flat skin first, then skin facing the camera (+Z), then nearness to the FP.
-SITE_FACING_WEIGHT = 0.5
+SITE_FACING_WEIGHT = 1.0
 SITE_DISTANCE_WEIGHT = 0.3
+
+#: Crease FPs whose marker site must lie lateral of the FP (farther from the midline): a nostril
+#: wing's and a lip-slit end's medial side is the crease itself.
+LATERAL_SITE_FPS = ("nostril_l", "nostril_r", "mouth_corner_l", "mouth_corner_r")
 
 #: Candidate points per triangle edge when searching a marker site (a barycentric grid).
 SITE_GRID_STEPS = 4
@@ -277,6 +281,7 @@ def marker_sites(rig: Rig, dot_radius: float, *, reach_iod: float = SITE_REACH_I
     keep = a + b <= n
     grid = np.column_stack([a[keep], b[keep], n - a[keep] - b[keep]]) / n  # (g, 3)
     patch = 1.5 * dot_radius
+    midline = float(rig.fp_positions[[fp_index("nose_tip"), fp_index("chin")], 0].mean())
     for name in CREASE_FPS:
         k = fp_index(name)
         fp = rig.fp_positions[k]
@@ -286,6 +291,8 @@ def marker_sites(rig: Rig, dot_radius: float, *, reach_iod: float = SITE_REACH_I
         which = np.tile(np.arange(len(grid)), len(near))
         dist = np.linalg.norm(pts - fp, axis=1)
         inside = dist <= reach
+        if name in LATERAL_SITE_FPS:
+            inside &= np.abs(pts[:, 0] - midline) >= abs(fp[0] - midline) + 0.5 * dot_radius
         pts, owner, which, dist = pts[inside], owner[inside], which[inside], dist[inside]
         # the dot's patch: faces whose centroid lies within 1.5 dot radii of the candidate
         local = np.flatnonzero(np.linalg.norm(centroids - fp, axis=1) <= reach + patch + edge)

@@ -14,8 +14,9 @@ from tools import makehuman
 
 pytestmark = pytest.mark.skipif(not makehuman.available(), reason="MakeHuman wheel not cached")
 
-#: Loose FP error bound (mean FP distance over the IOD) for the fixture faces.
-FP_ERROR_BOUND = 0.10
+#: Loose FP error bound (mean FP distance over the IOD) for the fixture faces (method full measured
+#: about 3 % on dev faces with the dense non-rigid ICP; the bound leaves room).
+FP_ERROR_BOUND = 0.06
 
 
 @pytest.fixture(scope="module")

@@ -113,3 +113,139 @@ def test_keep_largest_renormalises_and_blend_fades_to_head():
     np.testing.assert_allclose(b[:5], d[:5])
     np.testing.assert_allclose(b[5:, 0], 1.0)
     np.testing.assert_allclose(b.sum(1), 1.0)
+
+
+# ----------------------------------------------------------------------------- weight transfer
+
+
+def test_keep_largest_matches_a_full_stable_sort():
+    from rigging.weights import keep_largest
+
+    rng = np.random.default_rng(6)
+    d = rng.random((200, 31)) * (rng.random((200, 31)) < 0.4)
+    d[:5] = 0.0
+    d[5:10, 3:6] = 0.25  # ties: lower joint index first
+    j, w = keep_largest(d)
+    order = np.argsort(-d, axis=1, kind="stable")[:, :8]
+    ww = np.take_along_axis(d, order, 1)
+    s = ww.sum(1, keepdims=True)
+    ok = s[:, 0] > 0
+    pos = ww[ok] > 0  # zero-weight slots may name any joint
+    np.testing.assert_array_equal(j[ok][pos], order[ok][pos])
+    np.testing.assert_allclose(w[ok], ww[ok] / s[ok])
+    np.testing.assert_array_equal(j[~ok, 0], 0)
+    np.testing.assert_allclose(w.sum(1), 1.0)
+
+
+def _mouth_grid(n=41, slit_half_width=0.8):
+    """A flat grid (x, y in [-1, 1]) cut along y = 0 for |x| < slit_half_width: two lips joined at
+    the corners, and the 30 FPs with the six lip FPs on it (IOD 1)."""
+    from rigging.rig import FP_NAMES, fp_index
+
+    xs = np.linspace(-1, 1, n)
+    ys = np.concatenate([np.linspace(-1, -0.025, n // 2), np.linspace(0.025, 1, n // 2)])
+    gx, gy = np.meshgrid(xs, ys)
+    v = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    m = len(ys)
+    faces = []
+    for i in range(m - 1):
+        for j in range(n - 1):
+            a, b, c, d = i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1
+            if ys[i] < 0 < ys[i + 1] and abs(xs[j]) < slit_half_width and abs(xs[j + 1]) < slit_half_width:
+                continue  # the mouth slit
+            faces += [[a, b, d], [a, d, c]]
+    fp = np.full((len(FP_NAMES), 3), 50.0)
+    for name, (x, y) in {"lip_upper_mid": (0, 0.1), "lip_upper_l": (0.4, 0.1), "lip_upper_r": (-0.4, 0.1),
+                         "lip_lower_mid": (0, -0.1), "lip_lower_l": (0.4, -0.1), "lip_lower_r": (-0.4, -0.1)}.items():
+        fp[fp_index(name)] = (x, y, 0.0)
+    return v, np.array(faces, dtype=np.int64), fp
+
+
+def test_lip_conflicts_leave_each_lip_only_its_own_fps():
+    from rigging.rig import LOWER_LIP_FPS, UPPER_LIP_FPS, fp_index
+    from rigging.weights import resolve_lip_conflicts
+
+    v, f, fp = _mouth_grid()
+    up = np.array([fp_index(n) + 1 for n in UPPER_LIP_FPS])
+    lo = np.array([fp_index(n) + 1 for n in LOWER_LIP_FPS])
+    rng = np.random.default_rng(7)
+    d = np.zeros((len(v), 31))
+    d[:, 0] = 0.2
+    d[:, up] = rng.random((len(v), 3)) * 0.3
+    d[:, lo] = rng.random((len(v), 3)) * 0.3
+    d /= d.sum(1, keepdims=True)
+    lip_total = d[:, np.r_[up, lo]].sum(1)
+    out, changed = resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0)
+    assert changed > 0
+    near = np.linalg.norm(v[:, None] - fp[np.r_[up, lo] - 1][None], axis=2).min(1) < 0.5  # the mouth region
+    upper = (v[:, 1] > 0) & (np.abs(v[:, 0]) < 0.7) & near
+    lower = (v[:, 1] < 0) & (np.abs(v[:, 0]) < 0.7) & near
+    assert upper.sum() > 100 and lower.sum() > 100
+    assert np.abs(out[upper][:, lo]).max() == 0.0
+    assert np.abs(out[lower][:, up]).max() == 0.0
+    # Swapped, not dropped: the lip total and the row sums stay.
+    np.testing.assert_allclose(out[:, np.r_[up, lo]].sum(1), lip_total)
+    np.testing.assert_allclose(out.sum(1), 1.0)
+    # Straight-line distance alone would not separate the lips: across the slit, the other lip's
+    # FP is as near; the geodesic goes round the corner.
+    assert np.allclose(out[:, 1:3], d[:, 1:3])
+
+
+def test_transfer_weights_keeps_outside_on_head_and_subset_rows_only():
+    from rigging.weights import transfer_weights
+
+    v, f, fp = _mouth_grid(n=21)
+    src_v, src_f = v.copy(), f.copy()
+    rng = np.random.default_rng(8)
+    src_dense = rng.random((len(v), 31))
+    src_dense /= src_dense.sum(1, keepdims=True)
+    subset = np.flatnonzero(np.abs(v[:, 0]) < 0.5)
+    from rigging.dense import ClosestProjector
+
+    tri, point = ClosestProjector(src_v, src_f).project(v[subset])
+    dist = np.where(np.abs(v[:, 0]) < 0.5, 0.1, np.inf)
+    j, w, _ = transfer_weights(src_v, src_f, src_dense, tri, point, subset, dist, v, f, fp, 1.0)
+    assert j.shape == (len(v), 8) and np.allclose(w.sum(1), 1.0)
+    out = np.setdiff1d(np.arange(len(v)), subset)
+    assert (j[out, 0] == 0).all() and np.allclose(w[out, 0], 1.0)
+    assert (w[subset, 1] > 0).all()  # the face takes up to 8 influences
+
+
+def test_closest_projector_agrees_with_the_exact_search():
+    from rigging.dense import ClosestProjector
+    from rigging.geometry import SurfaceLocator
+
+    # A closed, bumpy sphere: every query a little off the surface.
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=3)
+    sv = np.asarray(s.vertices) * (1 + 0.05 * np.sin(5 * np.asarray(s.vertices)[:, :1]))
+    sf = np.asarray(s.faces, dtype=np.int64)
+    rng = np.random.default_rng(9)
+    p = sv[rng.integers(0, len(sv), 500)] * rng.uniform(0.97, 1.03, (500, 1)) + rng.normal(0, 0.01, (500, 3))
+    tri, cl = ClosestProjector(sv, sf).project(p)
+    c2, _, _, d2 = SurfaceLocator(sv, sf).query(p)
+    d1 = np.linalg.norm(cl - p, axis=1)
+    edge = np.linalg.norm(sv[sf[:, 0]] - sv[sf[:, 1]], axis=1).mean()
+    # Mostly the exact closest point; otherwise a point on a neighbouring triangle, a hair farther.
+    assert np.median(d1 - d2) < 1e-9 and np.quantile(d1 - d2, 0.99) < 0.05 * edge and (d1 - d2).max() < 0.1 * edge
+    # The point lies on the triangle returned.
+    a, b, c = (sv[sf[tri, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    assert np.abs(((cl - a) * n).sum(1) / np.linalg.norm(n, axis=1)).max() < 1e-9
+
+
+def test_warp_points_interpolates_a_smooth_warp_beyond_the_sample_budget():
+    from rigging.dense import warp_points
+
+    rng = np.random.default_rng(10)
+    p = rng.uniform(-1, 1, (5000, 3))
+
+    def warp(x):
+        return x + 0.05 * np.sin(2 * x[:, [1, 2, 0]])
+
+    exact = warp(p)
+    np.testing.assert_allclose(warp_points(warp, p, max_points=10000), exact)
+    approx = warp_points(warp, p, max_points=2000)
+    err = np.linalg.norm(approx - exact, axis=1)  # samples ~0.1 apart, displacement gradient 0.1
+    assert err.max() < 0.02 and err.mean() < 3e-3

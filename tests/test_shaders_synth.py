@@ -38,12 +38,34 @@ def test_neutral_dots_are_detected_at_the_truth(renderer):
     smooth = [fp_index(n) for n in FP_NAMES if n.startswith(("brow", "cheek", "lip", "chin"))]
     assert visible[smooth].all()
     assert np.median(nearest[smooth]) < 0.3 and nearest[smooth].max() < 0.35
-    # most visible dots are found within a pixel and a half; the detector misses the jaw dots (seen
-    # at 67 degrees, too thin for its roundness test) and those at the outer eye corners and the
-    # nostril wings (half on a dark crease)
-    assert (nearest[visible] < 1.5).sum() >= 16
-    # dots in creases (inner eye corners, mouth corners) are hidden even at rest
-    assert not visible[[fp_index("eye_inner_l"), fp_index("mouth_corner_r")]].any()
+    # the crease FPs' dots sit on smooth skin beside the crease (marker sites): seen and found
+    # within a pixel at rest, lids within 0.1 px
+    creases = [fp_index(n) for n in ("eye_inner_l", "eye_outer_r", "mouth_corner_l", "mouth_corner_r")]
+    assert visible[creases].all() and nearest[creases].max() < 1.0
+    lids = [fp_index(n) for n in FP_NAMES if n.startswith("eyelid")]
+    assert nearest[lids].max() < 0.1
+    # most visible dots are found within a pixel; the detector misses a jaw dot (seen at 67
+    # degrees, too thin for its roundness test)
+    assert (nearest[visible] < 1.0).sum() >= 26
+
+
+def test_marker_sites_leave_the_creases_and_stay_near_their_fp(renderer):
+    from shaders.synth_render import CREASE_FPS, SITE_REACH_IOD, marker_sites
+
+    rig = renderer.rig
+    moved = np.linalg.norm(renderer.sites - rig.fp_positions, axis=1) / rig.iod
+    crease = np.isin(FP_NAMES, CREASE_FPS)
+    assert np.all(moved[~crease] < 1e-9)  # smooth-skin FPs keep their anchor
+    assert np.all(moved[crease] > 0.01) and np.all(moved[crease] <= SITE_REACH_IOD + 1e-9)
+    # lids: above the upper margin, below the lower; mouth corners and nostrils: lateral
+    p, s = rig.fp_positions, renderer.sites
+    assert s[fp_index("eyelid_upper_l"), 1] > p[fp_index("eyelid_upper_l"), 1]
+    assert s[fp_index("eyelid_lower_r"), 1] < p[fp_index("eyelid_lower_r"), 1]
+    assert s[fp_index("mouth_corner_l"), 0] > p[fp_index("mouth_corner_l"), 0]
+    assert s[fp_index("nostril_r"), 0] < p[fp_index("nostril_r"), 0]
+    # deterministic
+    tris, bary = marker_sites(rig, 0.025 * rig.iod)
+    assert np.array_equal(tris, renderer.site_triangles) and np.array_equal(bary, renderer.site_barycentric)
 
 
 def test_head_turned_60_degrees_hides_the_far_side(renderer):
@@ -82,4 +104,4 @@ def test_synth_command_renders_with_gl(tmp_path):
     data = json.loads(truth.read_text())
     assert len(data["frames"]) == 6 and data["size"] == [320, 240]
     assert abs(data["iod"] - 0.087) < 1e-3  # the reference rig's FPs, metres
-    assert not data["frames"][0]["visible"]["mouth_corner_l"] and data["frames"][0]["visible"]["chin"]
+    assert data["frames"][0]["visible"]["mouth_corner_l"] and data["frames"][0]["visible"]["chin"]

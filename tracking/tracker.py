@@ -50,7 +50,17 @@ from tracking.retarget import Retargeter
 
 #: Gauss-Newton steps of the head pose per frame, from the previous frame's pose: the error falls
 #: quadratically, under 1e-9 IOD after three.
-POSE_ITERATIONS = 4
+POSE_ITERATIONS = 3
+
+#: Shape of a blob the lost-marker search takes for a dot: bounding box at most this elongated
+#: (a dot seen at 60 degrees is twice as long as wide) and at least this full (a disc fills 0.79).
+SEARCH_MAX_ELONGATION = 2.5
+
+#: Binarisation levels of the lost-marker search, shares of the least contrast a tracked dot keeps
+#: (``min_contrast_ratio`` of its neutral one), tried in turn: the lowest catches a faint, blurred
+#: dot; the higher ones cut a dot apart from a fainter crease or lip slit it touches.
+SEARCH_LEVELS = (0.5, 1.0, 1.5)
+SEARCH_MIN_FILL = 0.45
 
 #: Weight of an unstable marker in the head-pose fit when fewer than 4 stable ones are seen: enough
 #: to fix the pose, small enough that expression bends it little.
@@ -88,6 +98,9 @@ class TrackerConfig:
         Largest correction of the LK position by the dot's centroid; more means LK slid off the dot.
     search_radius_iod : float
         How far from its prediction a lost marker is looked for, in IODs.
+    max_jump_iod : float
+        Largest step of one marker between two frames beyond the median step of all, IODs: 0.08
+        IOD (7 mm) in a thirtieth of a second is faster than lips move.
     camera_distance_iod : float
         Camera distance from the face in IODs, for perspective in head-pose removal (``math.inf``:
         orthographic).
@@ -106,6 +119,7 @@ class TrackerConfig:
     area_ratio: tuple[float, float] = (0.35, 2.5)
     max_snap_px: float = 2.0
     search_radius_iod: float = 0.15
+    max_jump_iod: float = 0.08
     camera_distance_iod: float = CAMERA_DISTANCE_IOD
 
 
@@ -306,6 +320,7 @@ class FaceTracker:
             )
             snap = np.linalg.norm(refined - moved, axis=1)
             good = ok & self._dot_ok(idx, contrast, area) & (snap <= cfg.max_snap_px)
+            good &= self._coherent(refined - pos[idx], good)
             pos[idx[good]] = refined[good]
             new_found[idx[good]] = True
         pose = self._fit_pose(pos, new_found)
@@ -343,6 +358,15 @@ class FaceTracker:
             change = disp[both] - self._disp[both]
             disp[lost] += np.where(sw > 0, g @ change / np.where(sw > 0, sw, 1.0), 0.0)
         return disp
+
+    def _coherent(self, step: np.ndarray, good: np.ndarray) -> np.ndarray:
+        """(k,) bool: a marker's step since the last frame is within :attr:`TrackerConfig.max_jump_iod`
+        of the median step of the well-tracked markers (head motion moves them all alike; a
+        marker that leaps alone has slid onto an occluder's edge or a neighbour's dot)."""
+        if good.sum() < 3:
+            return np.ones(len(step), bool)
+        median = np.median(step[good], axis=0)
+        return np.linalg.norm(step - median, axis=1) <= self.config.max_jump_iod * self._performer.iod_px
 
     def _dot_ok(self, idx: np.ndarray, contrast: np.ndarray, area: np.ndarray) -> np.ndarray:
         perf, cfg = self._performer, self.config
@@ -404,29 +428,41 @@ class FaceTracker:
             patch = channel[y0:y1, x0:x1]
             ksize = 2 * int(np.ceil(2 * r)) + 3
             tophat = cv2.morphologyEx(patch, cv2.MORPH_BLACKHAT, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ksize, ksize)))
-            binary = (tophat >= 0.5 * cfg.min_contrast_ratio * perf.contrast[i]).astype(np.uint8)
-            n, _, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
-            if n <= 1:
-                continue
-            cand = cents[1:] + (x0, y0)
-            areas = stats[1:, cv2.CC_STAT_AREA]
-            d = np.linalg.norm(cand - pred[k], axis=1)
-            plausible = (d <= reach) & (areas >= 0.3 * perf.area[i]) & (areas <= 3.0 * np.pi * (2 * r) ** 2)
-            nearest = owner[np.argmin(np.linalg.norm(cand[:, None] - anchors[None], axis=2), axis=1)]
-            plausible &= nearest == k
-            if len(others):
-                near_other = np.min(np.linalg.norm(cand[:, None] - others[None], axis=2), axis=1) < 0.5 * perf.min_gap_px
-                plausible &= ~near_other
-            for j in np.argsort(np.where(plausible, d, np.inf)):
-                if not plausible[j]:
+            for level in SEARCH_LEVELS:
+                binary = (tophat >= level * cfg.min_contrast_ratio * perf.contrast[i]).astype(np.uint8)
+                n, _, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+                if n <= 1:
                     break
-                near = np.where(found[perf.nearest[i], None], pos[perf.nearest[i]], FAR)
-                c, contrast, area = refine_markers(channel, cand[j][None], radius_px=r, others=near[None])
-                if np.all(np.isfinite(c)) and self._dot_ok(np.array([i]), contrast, area)[0]:
-                    pos[i] = c[0]
-                    found[i] = True
-                    others = np.vstack([others, c])
+                cand = cents[1:] + (x0, y0)
+                areas = stats[1:, cv2.CC_STAT_AREA]
+                d = np.linalg.norm(cand - pred[k], axis=1)
+                bw, bh = stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]
+                plausible = (d <= reach) & (areas >= 0.3 * perf.area[i]) & (areas <= 3.0 * np.pi * (2 * r) ** 2)
+                # a dot, not a piece of a crease or the lip slit: compact and not much elongated
+                plausible &= (np.maximum(bw, bh) <= SEARCH_MAX_ELONGATION * np.minimum(bw, bh) + 1) & (areas >= SEARCH_MIN_FILL * bw * bh)
+                nearest = owner[np.argmin(np.linalg.norm(cand[:, None] - anchors[None], axis=2), axis=1)]
+                plausible &= nearest == k
+                if len(others):
+                    near_other = np.min(np.linalg.norm(cand[:, None] - others[None], axis=2), axis=1) < 0.5 * perf.min_gap_px
+                    plausible &= ~near_other
+                if self._take_candidate(channel, pos, found, i, cand, plausible, d):
+                    others = np.vstack([others, pos[i][None]])
                     break
+
+    def _take_candidate(self, channel, pos, found, i, cand, plausible, d) -> bool:
+        """Refine the plausible candidates nearest first; the first that looks like marker ``i``'s
+        dot sets ``pos[i]`` and ``found[i]`` (in place). True when one did."""
+        perf = self._performer
+        for j in np.argsort(np.where(plausible, d, np.inf)):
+            if not plausible[j]:
+                return False
+            near = np.where(found[perf.nearest[i], None], pos[perf.nearest[i]], FAR)
+            c, contrast, area = refine_markers(channel, cand[j][None], radius_px=float(perf.radius[i]), others=near[None])
+            if np.all(np.isfinite(c)) and self._dot_ok(np.array([i]), contrast, area)[0]:
+                pos[i] = c[0]
+                found[i] = True
+                return True
+        return False
 
     # -- output --------------------------------------------------------------------------------
     def _empty(self, t: float, status: str) -> FrameResult:

@@ -1,0 +1,93 @@
+"""The fast geometry and face-search kernels against slow explicit versions kept here."""
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from rigging.frame import _MaskedNCC, template_fft
+from rigging.geometry import (SurfaceLocator, closest_point_on_triangles, unique_edges, used_vertices,
+                              vertex_normals)
+
+
+def test_closest_point_on_triangles_matches_trimesh():
+    rng = np.random.default_rng(3)
+    tri = rng.normal(size=(3000, 3, 3))
+    p = rng.normal(size=(3000, 3)) * 2.0
+    cl, bary = closest_point_on_triangles(p, tri[:, 0], tri[:, 1], tri[:, 2])
+    expected = trimesh.triangles.closest_point(tri, p)
+    assert np.abs(cl - expected).max() < 1e-9
+    assert np.abs(bary.sum(1) - 1.0).max() < 1e-9
+    assert bary.min() > -1e-9
+
+
+def test_closest_point_degenerate_triangle_is_finite():
+    a = np.zeros((1, 3))
+    cl, bary = closest_point_on_triangles(np.ones((1, 3)), a, a, a)
+    assert np.allclose(cl, 0.0) and np.all(np.isfinite(bary))
+
+
+def test_surface_locator_matches_trimesh_on_a_sphere():
+    mesh = trimesh.creation.icosphere(subdivisions=4)
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(2000, 3))
+    pts *= rng.uniform(0.5, 1.5, (2000, 1)) / np.linalg.norm(pts, axis=1, keepdims=True)
+    cl, tri, bary, dist = SurfaceLocator(mesh.vertices, mesh.faces).query(pts)
+    expected, d_expected, _ = trimesh.proximity.closest_point(mesh, pts)
+    assert np.abs(dist - d_expected).max() < 1e-7  # trimesh's own tolerance
+    assert np.linalg.norm(cl - expected, axis=1).max() < 0.1  # the same point, or an equally near one
+    assert bary.min() >= 0.0
+    corners = mesh.vertices[mesh.faces[tri]]
+    assert np.abs((bary[:, :, None] * corners).sum(1) - cl).max() < 1e-12
+
+
+def test_vertex_normals_match_explicit_sum():
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    v, f = mesh.vertices, mesh.faces
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    slow = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(slow, f[:, k], fn)
+    slow /= np.linalg.norm(slow, axis=1, keepdims=True)
+    assert np.abs(vertex_normals(v, f) - slow).max() < 1e-12
+
+
+def test_unique_edges_and_used_vertices_match_numpy_unique():
+    rng = np.random.default_rng(1)
+    f = rng.integers(0, 50, size=(400, 3))
+    e = np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e.sort(1)
+    u, inv, cnt = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+    u2, inv2, cnt2 = unique_edges(f)
+    assert np.array_equal(u, u2) and np.array_equal(inv.ravel(), inv2) and np.array_equal(cnt, cnt2)
+    assert np.array_equal(used_vertices(f, 60), np.unique(f))
+
+
+def _slow_masked_ncc(img, imask, tmpl, tmask, i, j):
+    """NCC over the pixels both masks keep, template centre (h // 2, w // 2 after the flip) at (i, j)."""
+    th, tw = tmask.shape
+    oi, oj = th - 1 - th // 2, tw - 1 - tw // 2
+    a, b = [], []
+    for p in range(th):
+        for q in range(tw):
+            y, x = i + p - oi, j + q - oj
+            if 0 <= y < img.shape[0] and 0 <= x < img.shape[1] and imask[y, x] and tmask[p, q]:
+                a.append(img[y, x])
+                b.append(tmpl[p, q])
+    a, b = np.array(a), np.array(b)
+    a, b = a - a.mean(), b - b.mean()
+    return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum())), len(a)
+
+
+def test_masked_ncc_matches_explicit_sums():
+    rng = np.random.default_rng(2)
+    img = rng.normal(size=(20, 23))
+    imask = rng.random((20, 23)) > 0.2
+    for shape in ((7, 5), (8, 6), (30, 9)):
+        tmpl = rng.normal(size=shape)
+        tmask = rng.random(shape) > 0.1
+        engine = _MaskedNCC([img], imask)
+        ncc, n = engine.scores(template_fft([tmpl], tmask, engine.fft_shape(shape)))
+        for i, j in ((0, 0), (10, 11), (19, 22), (5, 17)):
+            expected, count = _slow_masked_ncc(img, imask, tmpl, tmask, i, j)
+            assert round(n[i, j]) == count
+            assert abs(ncc[i, j] - expected) < 1e-6
