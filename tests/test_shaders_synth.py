@@ -55,7 +55,9 @@ def test_marker_sites_leave_the_creases_and_stay_near_their_fp(renderer):
     rig = renderer.rig
     moved = np.linalg.norm(renderer.sites - rig.fp_positions, axis=1) / rig.iod
     crease = np.isin(FP_NAMES, CREASE_FPS)
-    assert np.all(moved[~crease] < 1e-9)  # smooth-skin FPs keep their anchor
+    # smooth-skin FPs keep their anchor (which lies on the FP to float32 rounding)
+    assert np.array_equal(renderer.site_triangles[~crease], rig.fp_triangles[~crease])
+    assert np.all(moved[~crease] < 1e-5)
     assert np.all(moved[crease] > 0.01) and np.all(moved[crease] <= SITE_REACH_IOD + 1e-9)
     # lids: above the upper margin, below the lower; mouth corners and nostrils: lateral
     p, s = rig.fp_positions, renderer.sites
