@@ -159,11 +159,16 @@ def main(argv: list[str] | None = None) -> int:
         for seed, desc, m in rows:
             print(f"{seed:>5}  {desc:<44} {m['mean']:8.3f} {m['p95']:7.3f} {m['coverage']:6.3f} "
                   f"{m['found']:>3}/{m['events']:<3} {100 * m['fp']:6.2f}%")
-        e = np.concatenate(all_err)
-        fp = np.concatenate(all_fp)
-        share = found / events if events else float("nan")
-        print(f"{'all':>5}  {'':<44} {e.mean():8.3f} {np.percentile(e, 95):7.3f} {'':>6} "
-              f"{found:>3}/{events:<3} {100 * np.median(fp):6.2f}%")
+        groups = {}
+        for label, kinds in (("all", ("dots", "gl")), ("gl", ("gl",))):
+            pick = [i for i, (kind, *_rest) in enumerate(ACCURACY_VIDEOS) if kind in kinds]
+            ge = np.concatenate([all_err[i] for i in pick])
+            gfp = np.concatenate([all_fp[i] for i in pick])
+            gev = sum(rows[i][2]["events"] for i in pick)
+            gfo = sum(rows[i][2]["found"] for i in pick)
+            groups[label] = (ge, gfp, gfo / gev if gev else float("nan"))
+            print(f"{label:>5}  {'(' + str(len(pick)) + ' videos)':<44} {ge.mean():8.3f} {np.percentile(ge, 95):7.3f} {'':>6} "
+                  f"{gfo:>3}/{gev:<3} {100 * np.median(gfp):6.2f}%")
 
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
         cv2.setNumThreads(1)
@@ -182,13 +187,18 @@ def main(argv: list[str] | None = None) -> int:
 
         fps640 = speeds[0][1]["fps_cpu"]
         print()
-        print("Targets: " + "; ".join([
-            f"mean <= {TARGETS['mean']} px: {'ok' if e.mean() <= TARGETS['mean'] else 'MISSED'}",
-            f"p95 <= {TARGETS['p95']} px: {'ok' if np.percentile(e, 95) <= TARGETS['p95'] else 'MISSED'}",
-            f"FP error <= {100 * TARGETS['fp']:.0f} %: {'ok' if np.median(fp) <= TARGETS['fp'] else 'MISSED'}",
-            f"found again 100 %: {'ok' if share >= TARGETS['found'] else f'MISSED ({100 * share:.1f} %)'}",
-            f">= {TARGETS['fps']:.0f} fps at 640x480: {'ok' if fps640 >= TARGETS['fps'] else 'MISSED'}",
-        ]))
+        for label, (e, fp, share) in groups.items():
+            print(f"Targets ({label} videos): " + "; ".join([
+                f"mean <= {TARGETS['mean']} px: {'ok' if e.mean() <= TARGETS['mean'] else 'MISSED'}",
+                f"p95 <= {TARGETS['p95']} px: {'ok' if np.percentile(e, 95) <= TARGETS['p95'] else 'MISSED'}",
+                f"FP error <= {100 * TARGETS['fp']:.0f} %: {'ok' if np.median(fp) <= TARGETS['fp'] else 'MISSED'}",
+                f"found again 100 %: {'ok' if share >= TARGETS['found'] else f'MISSED ({100 * share:.1f} %)'}",
+            ]))
+        per_video = [(seed, m) for seed, _, m in rows]
+        worst = [str(seed) for seed, m in per_video if not (m["mean"] <= TARGETS["mean"] and m["p95"] <= TARGETS["p95"]
+                                                            and m["fp"] <= TARGETS["fp"] and m["found"] == m["events"])]
+        print(f"Videos missing a target on their own: {', '.join(worst) if worst else 'none'}")
+        print(f"Speed: >= {TARGETS['fps']:.0f} fps at 640x480 (cpu time): {'ok' if fps640 >= TARGETS['fps'] else 'MISSED'}")
     return 0
 
 

@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from rigging.depth import DepthImage
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep, apply_descriptor
 from rigging.rbf import Warp, fit_robust_warp
-from rigging.watershed import Segmentation, match_regions, watershed_seeds
+from rigging.watershed import Segmentation, inner_mask, match_regions, watershed_seeds
 
 
 #: Robust mode: a matched pair is kept only if the target seed lies within this distance (fraction
@@ -110,6 +110,9 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
     fwd, inv, inl = _fit_pixel_warps(src_px, tar_px, smoothing=smoothing, robust=robust)
     records: list[StepRecord] = []
     dedupe = 0.04 * pixels_per_iod
+    border_px = int(0.08 * pixels_per_iod)
+    tar_inner = inner_mask(tar.mask, border_px)
+    tar_images: dict = {}  # steps that differ only in their seeds filter the same image
     for k, step in enumerate(sequence):
         if cancel is not None and cancel():
             from rigging.pipeline import Cancelled
@@ -125,10 +128,13 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
                                    border_px=int(0.08 * pixels_per_iod))
             if src_cache is not None:
                 src_cache[key] = (simg, sseg)
-        timg = apply_descriptor(step, tfill, pixels_per_iod)
+        ikey = (step.name, step.radius, repr(step.params))
+        timg = tar_images.get(ikey)
+        if timg is None:
+            timg = tar_images[ikey] = apply_descriptor(step, tfill, pixels_per_iod)
         tseg = watershed_seeds(timg, tar.mask, seeds=step.seeds,
                                min_distance_px=int(step.min_separation * pixels_per_iod),
-                               border_px=int(0.08 * pixels_per_iod))
+                               border_px=border_px, inner=tar_inner)
         si, tj = match_regions(sseg, tseg, fwd, inv)
         ps = sseg.seeds[si].astype(np.float64)
         pt = tseg.seeds[tj].astype(np.float64)

@@ -297,7 +297,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # Dense non-rigid ICP of the reference face mesh from the similarity frame (a start at the
         # landmark warp measured worse: 4.2 % against 2.8 % median FP error on dev faces).
         fv, ff = face_submesh(ref.vertices, ref.faces, rc.face_vertices)
-        xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod)
+        xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
+                                tar_vertex_normals=tn_v)
         fwd = MeshWarp(fv, ff, xdef)
         inv = MeshWarp(xdef, ff, fv)
         inv.fallback = smooth_warp(xdef, fv, iod)

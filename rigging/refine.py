@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from rigging.geometry import SurfaceLocator
+from rigging.geometry import SurfaceLocator, unique_edges, vertex_normals
 from rigging.rbf import RBFWarp
 
 #: Kernel widths (fraction of the IOD) of the successive rounds: coarse shape first, then detail.
@@ -118,18 +118,34 @@ NICP_SCHEDULE = ((100.0, 0.0, 3), (30.0, 0.0, 3), (10.0, 0.0, 3), (3.0, 0.0, 3),
 
 
 def _edges(faces: np.ndarray) -> np.ndarray:
-    e = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e.sort(1)
-    return np.unique(e, axis=0)
+    return unique_edges(faces)[0]
+
+
+_BOUNDARY: dict = {}
+
+
+def _boundary(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """((m,) bool triangles with an edge used by no other triangle, (n,) bool vertices on such an
+    edge); cached per triangle array (the reference patch is asked several times per call)."""
+    key = (id(faces), len(faces), n_vertices)
+    hit = _BOUNDARY.get(key)
+    if hit is not None and hit[0] is faces:
+        return hit[1], hit[2]
+    e, inv, cnt = unique_edges(faces)
+    b = cnt[inv] == 1
+    bt = b.reshape(3, -1).any(0)
+    bv = np.zeros(n_vertices, bool)
+    bv[e[cnt == 1].ravel()] = True
+    if len(_BOUNDARY) > 8:
+        _BOUNDARY.clear()
+    _BOUNDARY[key] = (faces, bt, bv)
+    return bt, bv
 
 
 def _boundary_triangles(faces: np.ndarray) -> np.ndarray:
     """(m,) bool: triangles with an edge used by no other triangle."""
-    e = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e.sort(1)
-    _, inv, cnt = np.unique(e, axis=0, return_inverse=True, return_counts=True)
-    b = cnt[inv.ravel()] == 1
-    return b.reshape(3, -1).any(0)
+    n = int(faces.max()) + 1 if len(faces) else 0
+    return _boundary(faces, n)[0]
 
 
 def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -230,18 +246,14 @@ class _VertexPlanes:
     """Approximate closest points on a mesh: the nearest vertex's tangent plane (fast, for the
     iterations; exact closest points are taken in the last one)."""
 
-    def __init__(self, loc: SurfaceLocator) -> None:
+    def __init__(self, loc: SurfaceLocator, vertex_normals_: np.ndarray | None = None) -> None:
         v, f = loc.vertices, loc.faces
         self.ids = loc.vtree_ids
         self.tree = loc.vtree
         self.p = v[self.ids]
-        self.n = _normals(v, f)[self.ids]
-        e = np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-        e.sort(1)
-        u, cnt = np.unique(e, axis=0, return_counts=True)
-        bv = np.zeros(len(v), bool)
-        bv[u[cnt == 1].ravel()] = True
-        self.boundary = bv[self.ids]
+        vn = vertex_normals(v, f) if vertex_normals_ is None else vertex_normals_
+        self.n = vn[self.ids]
+        self.boundary = _boundary(f, len(v))[1][self.ids]
 
     def query(self, x: np.ndarray):
         d, j = self.tree.query(x)
@@ -254,7 +266,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
               tar_face_normals: np.ndarray, tar_pts: np.ndarray, tar_normals: np.ndarray,
               anchors_src: np.ndarray, anchors_tar: np.ndarray, iod: float, *,
               schedule=NICP_SCHEDULE, reverse_weight: float = 0.5, bending: bool = False, fast: bool = True,
-              ) -> tuple[np.ndarray, float]:
+              tar_vertex_normals: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """Deform the reference face mesh ``(ref_v, ref_f)``, starting at ``x0``, onto the target.
 
     Minimises  sum_i w_i |x_i - c_i|^2 + reverse pairs + beta sum_l |B_l x - t_l|^2
@@ -263,6 +275,9 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     normals that disagree), for a decreasing stiffness alpha (coarse to fine). Point-to-point, so the
     three coordinates share one sparse system per iteration (conjugate gradients, warm-started).
 
+    ``tar_vertex_normals`` (optional): the target's unit vertex normals
+    (:func:`rigging.geometry.vertex_normals` of the locator's mesh), if the caller has them.
+
     Returns (deformed vertices (n, 3), median closest distance / iod).
     """
     import scipy.sparse as sp
@@ -270,8 +285,8 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     n = len(ref_v)
     reg, vf = _mesh_operators(ref_f, n, bending)
     reg_x0 = reg @ x0
-    bnd_t = _boundary_triangles(tar_locator.faces)
-    planes = _VertexPlanes(tar_locator) if fast else None
+    bnd_t = _boundary(tar_locator.faces, len(tar_locator.vertices))[0]
+    planes = _VertexPlanes(tar_locator, tar_vertex_normals) if fast else None
     # landmarks as barycentric rows on the reference mesh
     if len(anchors_src) and any(s[1] > 0 for s in schedule):
         _, atri, abary, ad = SurfaceLocator(ref_v, ref_f).query(anchors_src)

@@ -35,15 +35,17 @@ class Segmentation:
 
 
 def watershed_seeds(image: np.ndarray, mask: np.ndarray, *, seeds: str = "max", min_distance_px: int = 3,
-                    border_px: int = 3) -> Segmentation:
+                    border_px: int = 3, inner: np.ndarray | None = None) -> Segmentation:
     """Segment ``image`` into catchment basins grown from its local extrema inside ``mask``.
 
     ``seeds='max'`` grows basins from local maxima (the image is flooded upside down), ``'min'`` from
     local minima. Seeds within ``border_px`` of the mask's edge are marked unusable: there the filter
-    sees the background and the seed is an artefact of the silhouette.
+    sees the background and the seed is an artefact of the silhouette. ``inner``: that eroded mask,
+    if the caller has it (:func:`inner_mask`).
     """
     f = image if seeds == "max" else -image
-    inner = ndimage.binary_erosion(mask, iterations=max(1, int(border_px))) if border_px > 0 else mask
+    if inner is None:
+        inner = inner_mask(mask, border_px)
     peaks = peak_local_max(f, min_distance=max(1, int(min_distance_px)), labels=mask.astype(np.int32),
                            exclude_border=False)
     markers = np.zeros(image.shape, dtype=np.int32)
@@ -52,6 +54,11 @@ def watershed_seeds(image: np.ndarray, mask: np.ndarray, *, seeds: str = "max", 
     labels = watershed(-f, markers, mask=mask) if len(peaks) else markers
     usable = inner[peaks[:, 0], peaks[:, 1]] if len(peaks) else np.zeros(0, bool)
     return Segmentation(labels=labels.astype(np.int32), seeds=peaks.astype(np.int64).reshape(-1, 2), usable=usable)
+
+
+def inner_mask(mask: np.ndarray, border_px: int) -> np.ndarray:
+    """The mask less a border of ``border_px`` pixels (where seeds are usable)."""
+    return ndimage.binary_erosion(mask, iterations=max(1, int(border_px))) if border_px > 0 else mask
 
 
 def _label_at(labels: np.ndarray, ij: np.ndarray) -> np.ndarray:

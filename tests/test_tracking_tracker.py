@@ -92,3 +92,26 @@ def test_fewer_markers_than_fps_and_a_bigger_target():
     err = np.linalg.norm(got[:, marked, :2] - true[:, marked, :2], axis=2)
     assert err.max() < 0.05 * 2.0 * DEFAULT_TARGET_IOD
     assert np.any(got[:, ~marked])  # unmarked FPs follow their neighbours
+
+
+def test_a_marker_found_again_beside_a_dark_line_is_found_at_its_dot(clean_run):
+    """A hidden dot that comes back touching a dark crease (a lip slit) is taken at the dot, not
+    at the crease, and a crease alone is not taken for a dot."""
+    frames = clean_run[0][:8]
+    j = fp_index("mouth_corner_l")
+    tracker = FaceTracker(GenericTarget(), config=TrackerConfig(smoothing=None))
+    tracker.process(frames[0].image, frames[0].t)
+    skin = np.median(frames[0].image.reshape(-1, 3), axis=0)
+    x, y = np.round(frames[0].markers[j]).astype(int)
+    for k, f in enumerate(frames[1:], start=1):
+        image = f.image.copy()
+        mx, my = np.round(f.markers[j]).astype(int)
+        # a dark line from the dot's rim toward the mouth's middle, as dark as the dots
+        image[my - 1 : my + 1, mx - 25 : mx - 4] = 60
+        if k < 4:
+            image[my - 8 : my + 9, mx - 8 : mx + 9] = skin  # the dot hidden
+        result = tracker.process(image, f.t)
+        if 1 < k < 4:
+            assert not result.found[j]  # the line alone is no dot
+        if k >= 5:
+            assert result.found[j] and np.linalg.norm(result.markers[j] - f.markers[j]) < 1.0  # METRICS: found again
