@@ -8,6 +8,7 @@ the whole call, and a baseline measured in the same run: the time to write the m
 back (:func:`rigging.mesh.load_mesh`), so that a slower or busier machine shows as a larger baseline
 rather than as a slower pipeline. Targets (issue 3): total <= 0.5 s at 12k and <= 4 s at 200k.
 The first ``rig()`` call of the process also builds the reference caches; its time is printed apart.
+A second table gives each stage's best-of-N CPU (process) time, which a busy machine inflates less.
 """
 from __future__ import annotations
 
@@ -100,18 +101,30 @@ def main(argv=None) -> int:
         return 0
     print(f"first call (builds the reference caches): {first:.3f} s; then best of {args.repeat}:")
     print(f"{'size':<6} {'tris':>7} " + " ".join(f"{s:>9}" for s in STAGES) + f" {'cpu':>7} {'io base':>8} {'ratio':>6}")
+    cpu_rows = []
     for name, (v, f) in meshes.items():
         mesh = Mesh(v, f)
         best, cpu = None, np.inf
+        cpu_best: dict[str, float] = {}
         for _ in range(args.repeat):
+            marks: list[tuple[str, float]] = []
             c = time.process_time()
-            r = rig(mesh, ref)
+            r = rig(mesh, ref, progress=lambda stage, frac: marks.append((stage, time.process_time())))
             cpu = min(cpu, time.process_time() - c)
             if best is None or r.report["timings_s"]["total"] < best["total"]:
                 best = r.report["timings_s"]
+            # CPU time per stage: between consecutive progress calls (the first one opens "frame").
+            for (_, t0), (stage, t1) in zip(marks, marks[1:]):
+                cpu_best[stage] = min(cpu_best.get(stage, np.inf), t1 - t0)
+        cpu_best["total"] = cpu
+        cpu_rows.append((name, len(f), cpu_best))
         base = io_baseline(v, f, args.repeat)
         print(f"{name:<6} {len(f):>7} " + " ".join(f"{best.get(s, 0.0):>9.3f}" for s in STAGES)
               + f" {cpu:>7.3f} {base:>8.3f} {best['total'] / base:>6.1f}", flush=True)
+    print(f"CPU (process) time per stage, best of {args.repeat} (less sensitive to a busy machine):")
+    print(f"{'size':<6} {'tris':>7} " + " ".join(f"{s:>9}" for s in STAGES))
+    for name, tris, row in cpu_rows:
+        print(f"{name:<6} {tris:>7} " + " ".join(f"{row.get(s, 0.0):>9.3f}" for s in STAGES))
     return 0
 
 

@@ -1,20 +1,29 @@
 """Lock feature points that sit on sharp features of the face onto those features.
 
 After the dense warp (:mod:`rigging.refine`) every FP is where the reference's FP lands; FPs
-defined by a sharp feature (the lateral ends of the lip slit, the most anterior point of each lip)
-are then found again on the target itself, the way ``tools/build_reference.py`` defined them on the
-reference: in a small frontal depth image of the mouth region, in the reference frame (the face
-looks down +Z, +Y up). A rule only moves an FP when its feature is clearly found near the warp's
-estimate; otherwise the warp's estimate stays.
+defined by a sharp feature are then found again on the target itself, as ``tools/build_reference.py``
+defined them on the reference, in a small frontal depth image of the mouth region in the reference
+frame (the face looks down +Z, +Y up):
+
+* mouth corners: the lateral ends of the lip line, a crease (or an open slit) followed sideways
+  from the midline until it fades (:func:`trace_lip_line`);
+* jaw points: straight below the (locked) mouth corner, the first skin facing down by more than
+  45 degrees (:func:`lock_jaw`);
+* lip halfway points: moved by half their corner's correction (:data:`FOLLOW_CORNER`); the
+  reference's own rule (most anterior point of the lip, :func:`lip_points`) and a chin rule
+  (:func:`lock_chin`) are here but off, measured worse (:data:`LOCK_LIPS`, :data:`LOCK_CHIN`).
+
+A rule only moves an FP when its feature is clearly found near the warp's estimate; otherwise the
+warp's estimate stays.
 
 All lengths are fractions of the reference IOD, since the target is in the reference frame.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from rigging.depth import rasterize_depth
 from rigging.rig import fp_index
@@ -23,7 +32,7 @@ from rigging.rig import fp_index
 PIXEL_IOD = 0.0035
 #: Half width and half height of the mouth depth image around the warped mouth centre.
 HALF_WIDTH_IOD = 0.3
-HALF_HEIGHT_IOD = 0.2
+HALF_HEIGHT_IOD = 0.1
 #: The lip line is a crease: its depth lies below the mean of the surface this far above and below
 #: (about 1 mm) ...
 CREASE_OFFSET_IOD = 0.0105
@@ -34,12 +43,27 @@ CREASE_DEPTH_IOD = 0.01
 CREASE_BAND_IOD = 0.06
 #: ... and followed sideways, column by column, moving at most this many pixels up or down per column.
 CREASE_STEP_PX = 2
+#: The crease may fade for up to this many columns (about 1 mm) and go on (a coarse mesh's facets).
+CREASE_GAP_PX = 3
+#: The corner's depth: the deepest surface within this many pixels (about 1 mm) of the crease's
+#: end (the true corner lies in the commissure, behind the surface seen from the front) ...
+CORNER_WINDOW_PX = 3
+#: ... but no deeper than this behind the front-most one there (not the mouth's inside through a hole).
+CORNER_MAX_DEPTH_IOD = 0.05
 #: A crease end is accepted as a mouth corner only within this distance of the warp's estimate.
 CORNER_MAX_MOVE_IOD = 0.08
-#: The most anterior lip point is searched this far above / below the slit.
+#: The most anterior lip point is searched this far above / below the lip line.
 LIP_SPAN_IOD = 0.12
-#: Whether the lip halfway points are moved too.
-LOCK_LIPS = True
+#: Which lip halfway points are moved onto the most anterior point of their lip in the column
+#: halfway to the corner (the reference's definition). Measured on the dev faces, neither gains
+#: over following the corner (:data:`FOLLOW_CORNER`): the true upper points sit ~3 % IOD below
+#: the upper lip's most anterior point, so the rule is off.
+LOCK_LIPS: tuple[str, ...] = ()
+#: Lip halfway points that follow their corner's correction by half (in x and y), as a point halfway
+#: between the midline and the corner does (dev faces: upper 3.5 -> 3.1 %, lower 2.1 -> 1.8 % IOD).
+FOLLOW_CORNER: tuple[str, ...] = ("upper", "lower")
+#: The FP names :data:`FOLLOW_CORNER` may move.
+FOLLOW_CORNER_FPS = tuple(f"lip_{lip}_{side}" for lip in FOLLOW_CORNER for side in ("l", "r"))
 #: A lip halfway point is accepted only within this distance of the warp's estimate.
 LIP_MAX_MOVE_IOD = 0.06
 
@@ -58,6 +82,7 @@ class MouthImage:
         return self.x0 + j * self.pixel, self.y0 - i * self.pixel
 
     def col(self, x: float) -> float:
+        """x -> fractional column."""
         return (x - self.x0) / self.pixel
 
 
@@ -131,33 +156,50 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray
     rows = {jm: float(i0)}
     ends = {}
     for step in (1, -1):
-        i, j = i0, jm
+        i, j = i0, jm  # last column with a crease, and its row
+        gap = 0
         while True:
-            jn = j + step
+            jn = j + step * (gap + 1)
             if not 0 <= jn < w:
                 ends[step] = float(j)
                 break
             a, b = max(i - CREASE_STEP_PX, 0), min(i + CREASE_STEP_PX + 1, h)
             inext = a + int(np.argmax(s[a:b, jn]))
-            if s[inext, jn] < thr:
-                # Sub-pixel end: where the strength crosses the threshold between j and jn.
+            if s[inext, jn] >= thr:
+                for jg in range(j + step, jn + step, step):  # bridge the gap at the last row
+                    rows[jg] = float(i if jg != jn else inext)
+                i, j, gap = inext, jn, 0
+                continue
+            if gap == 0:
+                # Sub-pixel end, should the crease stop here: where its strength crosses the threshold.
                 s0, s1 = s[i, j], s[inext, jn]
-                ends[step] = j + step * float(np.clip((s0 - thr) / max(s0 - s1, 1e-30), 0.0, 1.0))
+                end = j + step * float(np.clip((s0 - thr) / max(s0 - s1, 1e-30), 0.0, 1.0))
+            gap += 1
+            if gap > CREASE_GAP_PX:
+                ends[step] = end
                 break
-            i, j = inext, jn
-            rows[j] = float(i)
     cols = np.array(sorted(rows))
     return cols, np.array([rows[c] for c in cols]), np.array([ends[-1], ends[1]])
 
 
-def corner_from_line(img: MouthImage, rows: np.ndarray, cols_end: float, side: float, n_last: int = 3
-                     ) -> np.ndarray:
+def corner_from_line(img: MouthImage, rows: np.ndarray, cols_end: float, side: float, iod: float,
+                     n_last: int = 3) -> np.ndarray:
     """(x, y, z) of the crease's end on ``side``: its sub-pixel end column, the mean row of its last
-    ``n_last`` columns, z from the depth image there."""
-    r = float(np.mean(rows[-n_last:] if side > 0 else rows[:n_last]))
+    ``n_last`` columns, and the depth of the crease's bottom in its last column (the corner lies in
+    the commissure, behind the surface seen from the front beyond the crease's end)."""
+    last = rows[-n_last:] if side > 0 else rows[:n_last]
+    r = float(np.mean(last))
     x, y = img.xy(r, cols_end)
     h, w = img.depth.shape
-    z = img.depth[int(np.clip(round(r), 0, h - 1)), int(np.clip(round(cols_end), 0, w - 1))]
+    i0, j0 = int(np.clip(round(r), 0, h - 1)), int(np.clip(round(cols_end), 0, w - 1))
+    k = CORNER_WINDOW_PX
+    win = img.depth[max(i0 - k, 0):i0 + k + 1, max(j0 - k, 0):j0 + k + 1]
+    win = win[np.isfinite(win)]
+    if len(win) == 0:
+        return np.array([x, y, np.nan])
+    front = win.max()
+    win = win[win > front - CORNER_MAX_DEPTH_IOD * iod]
+    z = float(win.min())
     return np.array([x, y, z])
 
 
@@ -194,7 +236,8 @@ def lip_points(img: MouthImage, row: float, x: float) -> tuple[np.ndarray | None
 
 def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
                         ) -> tuple[np.ndarray, dict[str, bool]]:
-    """Move the mouth corners and the lip halfway points onto the target's lip slit and lips.
+    """Move the mouth corners onto the lateral ends of the target's lip line, the lip halfway points
+    with them (:data:`FOLLOW_CORNER`, :data:`LOCK_LIPS`).
 
     Parameters
     ----------
@@ -209,6 +252,7 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     found : dict FP name -> bool, whether the rule moved it
     """
     fp = np.array(fp, dtype=np.float64)
+    fp0 = fp.copy()
     names = ["mouth_corner_l", "mouth_corner_r", "lip_upper_l", "lip_upper_r", "lip_lower_l", "lip_lower_r"]
     found = {n: False for n in names}
     cl, cr = fp[fp_index("mouth_corner_l")], fp[fp_index("mouth_corner_r")]
@@ -221,15 +265,21 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
         return fp, found
     cols, rows, ends = line
     corner = {}
-    for side, sgn, end, rr in (("l", 1.0, ends[1], rows), ("r", -1.0, ends[0], rows)):
+    for side, sgn, end in (("l", 1.0, ends[1]), ("r", -1.0, ends[0])):
         k = fp_index(f"mouth_corner_{side}")
-        p = corner_from_line(img, rows, end, sgn)
-        if np.isfinite(p).all() and np.linalg.norm(p - fp[k]) < CORNER_MAX_MOVE_IOD * iod:
+        p = corner_from_line(img, rows, end, sgn, iod)
+        if np.isfinite(p).all() and np.linalg.norm(p[:2] - fp[k, :2]) < CORNER_MAX_MOVE_IOD * iod:
             fp[k] = p
             found[f"mouth_corner_{side}"] = True
         corner[side] = fp[k]
-    if not LOCK_LIPS:
-        return fp, found
+    # The lip halfway points follow their corner's correction by half (x, y): they lie halfway to it.
+    for side in ("l", "r"):
+        c = fp_index(f"mouth_corner_{side}")
+        for lip in FOLLOW_CORNER:
+            k = fp_index(f"lip_{lip}_{side}")
+            if found[f"mouth_corner_{side}"]:
+                fp[k, :2] += 0.5 * (fp[c, :2] - fp0[c, :2])
+                found[f"lip_{lip}_{side}"] = True
     x_mid = 0.5 * (corner["l"][0] + corner["r"][0])
     for side in ("l", "r"):
         xh = 0.5 * (x_mid + corner[side][0])
@@ -237,13 +287,129 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
         if not cols[0] <= jh <= cols[-1]:
             continue
         up, lo = lip_points(img, rows[jh - cols[0]], xh)
-        for name, p in ((f"lip_upper_{side}", up), (f"lip_lower_{side}", lo)):
+        for lip, p in (("upper", up), ("lower", lo)):
+            name = f"lip_{lip}_{side}"
             k = fp_index(name)
+            if lip not in LOCK_LIPS:
+                continue
             if p is not None and np.isfinite(p).all() and np.linalg.norm(p - fp[k]) < LIP_MAX_MOVE_IOD * iod:
                 fp[k] = p
                 found[name] = True
     return fp, found
 
 
-__all__ = ["lock_mouth_features", "render_mouth", "crease_strength", "trace_lip_line", "corner_from_line",
+#: Chin search, below the lower lip's midpoint: the mentolabial fold is the deepest midline point
+#: between these two drops (0.5 and 2 cm on the reference) ...
+FOLD_RANGE_IOD = (0.057, 0.23)
+#: ... and the chin the most anterior midline point between the fold and this drop (3.5 cm).
+CHIN_DROP_IOD = 0.4
+#: A chin point is accepted only within this distance of the warp's estimate.
+CHIN_MAX_MOVE_IOD = 0.08
+
+
+def lock_chin(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float) -> tuple[np.ndarray, bool]:
+    """Move the chin FP to the most anterior midline point below the mentolabial fold.
+
+    The midline is the vertical through the warped lower lip midpoint; returns (fp copy, moved).
+    """
+    fp = np.array(fp, dtype=np.float64)
+    lm = fp[fp_index("lip_lower_mid")]
+    k = fp_index("chin")
+    pix = PIXEL_IOD * iod
+    top, bottom = lm[1] - FOLD_RANGE_IOD[0] * iod, lm[1] - (CHIN_DROP_IOD + 0.02) * iod
+    hw = 2.5 * pix
+    bounds = ((lm[0] - hw, lm[0] + hw), (bottom, top))
+    h = int(round((top - bottom) / pix))
+    v = vertices
+    inb = (np.abs(v[:, 0] - lm[0]) < 0.05 * iod) & (v[:, 1] < top + 0.05 * iod) & (v[:, 1] > bottom - 0.05 * iod)
+    sel = faces[inb[faces].any(1)]
+    if len(sel) == 0:
+        return fp, False
+    depth, _ = rasterize_depth(v, sel, bounds, (h, 5))
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        z = np.nanmean(depth, axis=1)
+    y = top - (np.arange(h) + 0.5) * pix
+    drop = (lm[1] - y) / iod
+    infold = (drop <= FOLD_RANGE_IOD[1]) & np.isfinite(z)
+    if not infold.any():
+        return fp, False
+    i_fold = int(np.flatnonzero(infold)[np.argmin(z[infold])])
+    below = (np.arange(h) > i_fold) & (drop <= CHIN_DROP_IOD) & np.isfinite(z)
+    if below.sum() < 3:
+        return fp, False
+    cand = np.flatnonzero(below)
+    i = int(cand[np.argmax(z[cand])])
+    if i == cand[0] or i == cand[-1]:  # no maximum inside: no clear chin
+        return fp, False
+    p = np.array([lm[0], y[i], z[i]])
+    if np.linalg.norm(p - fp[k]) >= CHIN_MAX_MOVE_IOD * iod:
+        return fp, False
+    fp[k] = p
+    return fp, True
+
+
+#: Jaw search: straight below the mouth corner, from this drop below it (past the mentolabial fold) ...
+JAW_START_IOD = 0.15
+#: ... down to this drop, the first point where the skin faces down by more than 45 degrees.
+JAW_END_IOD = 0.7
+#: A jaw point is accepted only within this distance of the warp's estimate.
+JAW_MAX_MOVE_IOD = 0.1
+
+
+def lock_jaw(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, side: str
+             ) -> tuple[np.ndarray, bool]:
+    """Move ``jaw_<side>`` to the first point straight below the mouth corner where the skin faces
+    down by more than 45 degrees (the reference's definition); returns (fp copy, moved)."""
+    fp = np.array(fp, dtype=np.float64)
+    c = fp[fp_index(f"mouth_corner_{side}")]
+    k = fp_index(f"jaw_{side}")
+    pix = PIXEL_IOD * iod
+    top, bottom = c[1] - JAW_START_IOD * iod, c[1] - JAW_END_IOD * iod
+    hw = 2.5 * pix
+    h = int(round((top - bottom) / pix))
+    v = vertices
+    inb = (np.abs(v[:, 0] - c[0]) < 0.05 * iod) & (v[:, 1] < top + 0.05 * iod) & (v[:, 1] > bottom - 0.05 * iod)
+    sel = faces[inb[faces].any(1)]
+    if len(sel) == 0:
+        return fp, False
+    depth, _ = rasterize_depth(v, sel, ((c[0] - hw, c[0] + hw), (bottom, top)), (h, 5))
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        z = np.nanmean(depth, axis=1)
+    slope = np.full(h, np.nan)
+    slope[1:-1] = (z[:-2] - z[2:]) / (2 * pix)
+    steep = np.flatnonzero(np.nan_to_num(slope, nan=0.0) > 1.0)
+    if len(steep) == 0 or not np.isfinite(z[: steep[0] + 1]).all():
+        return fp, False  # no steep skin, or a gap above it (cropped face)
+    i = int(steep[0])
+    p = np.array([c[0], top - (i + 0.5) * pix, z[i]])
+    if np.linalg.norm(p - fp[k]) >= JAW_MAX_MOVE_IOD * iod:
+        return fp, False
+    fp[k] = p
+    return fp, True
+
+
+def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
+                  ) -> tuple[np.ndarray, dict[str, bool]]:
+    """All the rules of this module in turn (see :func:`lock_mouth_features`, :func:`lock_chin`).
+
+    Returns (fp (30, 3) copy with the found FPs moved, not yet snapped; dict FP name -> moved).
+    """
+    fp, found = lock_mouth_features(vertices, faces, fp, iod)
+    if LOCK_CHIN:
+        fp, found["chin"] = lock_chin(vertices, faces, fp, iod)
+    if LOCK_JAW:
+        for side in ("l", "r"):
+            fp, found[f"jaw_{side}"] = lock_jaw(vertices, faces, fp, iod, side)
+    return fp, found
+
+
+#: Whether the chin rule runs: off, measured worse on the dev faces (median 2.6 -> 3.3 % IOD: the
+#: most anterior point of a flat chin moves with small pitch errors of the frame).
+LOCK_CHIN = False
+#: Whether the jaw rule runs (dev faces: median 3.9 -> 3.5 % IOD left, 4.2 -> 4.1 % right).
+LOCK_JAW = True
+
+__all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "render_mouth", "crease_strength", "trace_lip_line", "corner_from_line",
            "lip_points", "MouthImage"]

@@ -103,7 +103,7 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
         Robust warp fits (similarity while few pairs, smoothed TPS, outlier rejection) or the
         paper's interpolating TPS.
     """
-    sfill = src.filled_depth()
+    sfill = None  # the source's filled depth, only when a step is not in ``src_cache``
     tfill = tar.filled_depth()
     src_px = np.zeros((0, 2))
     tar_px = np.zeros((0, 2))
@@ -113,22 +113,27 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
     border_px = int(0.08 * pixels_per_iod)
     tar_inner = inner_mask(tar.mask, border_px)
     tar_images: dict = {}  # steps that differ only in their seeds filter the same image
+    src_images: dict = {}
     for k, step in enumerate(sequence):
         if cancel is not None and cancel():
             from rigging.pipeline import Cancelled
 
             raise Cancelled("rigging cancelled")
         key = (step.name, step.radius, step.seeds, step.min_separation, repr(step.params), src.shape)
+        ikey = (step.name, step.radius, repr(step.params))
         if src_cache is not None and key in src_cache:
             simg, sseg = src_cache[key]
         else:
-            simg = apply_descriptor(step, sfill, pixels_per_iod)
+            simg = src_images.get(ikey)
+            if simg is None:
+                if sfill is None:
+                    sfill = src.filled_depth()
+                simg = src_images[ikey] = apply_descriptor(step, sfill, pixels_per_iod)
             sseg = watershed_seeds(simg, src.mask, seeds=step.seeds,
                                    min_distance_px=int(step.min_separation * pixels_per_iod),
                                    border_px=int(0.08 * pixels_per_iod))
             if src_cache is not None:
                 src_cache[key] = (simg, sseg)
-        ikey = (step.name, step.radius, repr(step.params))
         timg = tar_images.get(ikey)
         if timg is None:
             timg = tar_images[ikey] = apply_descriptor(step, tfill, pixels_per_iod)

@@ -280,7 +280,12 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-30
             tn = fn[tf]
         else:
-            tp, tn = v[used_s], tn_v[used_s]
+            # Only vertices in the box of the warped face (grown by the pairing radius below) can be
+            # near it: the same set as testing all of them, in the same order.
+            lo, hi = approx.min(0) - 0.11 * iod, approx.max(0) + 0.11 * iod
+            vs = v[used_s]
+            cand = used_s[((vs >= lo) & (vs <= hi)).all(1)]
+            tp, tn = v[cand], tn_v[cand]
         from scipy.spatial import cKDTree
 
         dd, _ = cKDTree(approx).query(tp)
@@ -299,7 +304,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         fv, ff = face_submesh(ref.vertices, ref.faces, rc.face_vertices)
         xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                 tar_vertex_normals=tn_v)
-        fwd = MeshWarp(fv, ff, xdef)
+        fwd = MeshWarp(fv, ff, xdef, cache=True)
         inv = MeshWarp(xdef, ff, fv)
         inv.fallback = smooth_warp(xdef, fv, iod)
         done("refine")
@@ -307,6 +312,15 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     # --- FPs -----------------------------------------------------------------------------------
     fp_w = fwd(ref.fp_positions)
     fp_snap, _, _, snap_d = tloc.query(fp_w)
+    if not paper:
+        # FPs on sharp features locked onto the target's own features (rigging.features): mouth
+        # corners at the ends of the lip crease (the lip halfway points follow), jaw points below them.
+        from rigging.features import lock_features
+
+        fp_lock, locked = lock_features(v, fs, fp_snap, iod)
+        moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
+        if len(moved):
+            fp_snap[moved] = tloc.query(fp_lock[moved])[0]
     done("fps")
 
     # --- dense -------------------------------------------------------------------------------

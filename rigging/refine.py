@@ -131,11 +131,30 @@ def _boundary(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarra
     hit = _BOUNDARY.get(key)
     if hit is not None and hit[0] is faces:
         return hit[1], hit[2]
-    e, inv, cnt = unique_edges(faces)
-    b = cnt[inv] == 1
-    bt = b.reshape(3, -1).any(0)
+    f = np.asarray(faces, dtype=np.int64)
     bv = np.zeros(n_vertices, bool)
-    bv[e[cnt == 1].ravel()] = True
+    if len(f) == 0:
+        bt = np.zeros(0, bool)
+    else:
+        # One int64 key per undirected face edge; a key that occurs once is a boundary edge. A plain
+        # sort and a search in the (few) boundary keys, rather than a unique with its inverse.
+        a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+        b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+        n = max(int(f.max()) + 1, n_vertices)
+        k = np.minimum(a, b) * n + np.maximum(a, b)
+        sk = np.sort(k)
+        single = np.ones(len(sk), bool)
+        same = sk[1:] == sk[:-1]
+        single[1:] &= ~same
+        single[:-1] &= ~same
+        bk = sk[single]
+        if len(bk):
+            pos = np.minimum(np.searchsorted(bk, k), len(bk) - 1)
+            bt = (bk[pos] == k).reshape(3, -1).any(0)
+            bv[bk // n] = True
+            bv[bk % n] = True
+        else:
+            bt = np.zeros(len(f), bool)
     if len(_BOUNDARY) > 8:
         _BOUNDARY.clear()
     _BOUNDARY[key] = (faces, bt, bv)
@@ -156,15 +175,28 @@ def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-30)
 
 
+_WARP_SRC: dict = {}
+
+
 class MeshWarp:
     """Reference frame -> target: a point near the reference face is carried by its closest
     reference triangle (barycentric on the deformed triangle, plus the normal offset)."""
 
-    def __init__(self, ref_v: np.ndarray, ref_f: np.ndarray, deformed: np.ndarray) -> None:
-        self.loc = SurfaceLocator(ref_v, ref_f)
+    def __init__(self, ref_v: np.ndarray, ref_f: np.ndarray, deformed: np.ndarray, *, cache: bool = False) -> None:
+        # cache=True: (ref_v, ref_f) is a fixed mesh (the reference patch): keep its locator per process.
+        key = (id(ref_v), id(ref_f))
+        hit = _WARP_SRC.get(key) if cache else None
+        if hit is not None and hit[0] is ref_v and hit[1] is ref_f:
+            self.loc, self.n0 = hit[2], hit[3]
+        else:
+            self.loc = SurfaceLocator(ref_v, ref_f)
+            self.n0 = _normals(ref_v, ref_f)
+            if cache:
+                if len(_WARP_SRC) > 4:
+                    _WARP_SRC.clear()
+                _WARP_SRC[key] = (ref_v, ref_f, self.loc, self.n0)
         self.f = ref_f
         self.x = deformed
-        self.n0 = _normals(ref_v, ref_f)
         self.n1 = _normals(deformed, ref_f)
 
         self.boundary = _boundary_triangles(ref_f)
@@ -301,6 +333,13 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     x = x0.copy()
     lim = MAX_PAIR_DISTANCE * iod
     steps = [(a, b) for a, b, k in schedule for _ in range(k)]
+    # The system matrix diag(w) + alpha reg, assembled on reg's own pattern (every patch vertex has
+    # edges, so the diagonal is stored) instead of a sparse sum per iteration.
+    reg.sum_duplicates()  # canonical: sorted, one entry per position
+    rrow = np.repeat(np.arange(n), np.diff(reg.indptr))
+    on_diag = reg.indices == rrow
+    fast_a = int(on_diag.sum()) == n and (reg.diagonal() != 0).all()
+    diag_pos = np.flatnonzero(on_diag)
     for it, (alpha, beta) in enumerate(steps):
         fn = np.cross(x[ref_f[:, 1]] - x[ref_f[:, 0]], x[ref_f[:, 2]] - x[ref_f[:, 0]])
         nx = vf @ fn
@@ -325,7 +364,12 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
             diag += sc * cnt
             rhs += sc * acc
         lw = beta * n / max(len(at), 1)
-        a = sp.diags(diag + 1e-6) + alpha * reg
+        if fast_a:
+            data = alpha * reg.data
+            data[diag_pos] += diag + 1e-6
+            a = sp.csr_matrix((data, reg.indices, reg.indptr), shape=reg.shape)
+        else:
+            a = sp.diags(diag + 1e-6) + alpha * reg
         b = rhs + alpha * reg_x0 + 1e-6 * x
         if lw > 0 and len(at):
             a = a + lw * btb

@@ -47,6 +47,7 @@ from tracking.markers import (
     refine_markers,
 )
 from tracking.retarget import Retargeter
+from tracking.sites import site_positions
 
 #: Gauss-Newton steps of the head pose per frame, from the previous frame's pose: the error falls
 #: quadratically, under 1e-9 IOD after three.
@@ -61,6 +62,12 @@ SEARCH_MAX_ELONGATION = 2.5
 #: dot; the higher ones cut a dot apart from a fainter crease or lip slit it touches.
 SEARCH_LEVELS = (0.5, 1.0, 1.5)
 SEARCH_MIN_FILL = 0.45
+
+#: Largest distance, in dot radii, between a neutral marker's detection and its refined centre.
+NEUTRAL_MAX_DRIFT_RADII = 1.0
+
+#: A stable marker this far (IODs) from where the head pose fitted without it puts it is lost.
+MAX_POSE_RESIDUAL_IOD = 0.03
 
 #: Weight of an unstable marker in the head-pose fit when fewer than 4 stable ones are seen: enough
 #: to fix the pose, small enough that expression bends it little.
@@ -197,6 +204,7 @@ class FaceTracker:
     def __init__(self, target: Target | None = None, *, config: TrackerConfig = TrackerConfig()) -> None:
         self.target = target if target is not None else load_reference()
         self.target_fps, self.target_iod = validate_target(self.target)
+        self.target_sites = _marker_sites(self.target, self.target_fps)
         self.config = config
         self._lk = PyramidalLK(config.lk)
         self._performer: _Performer | None = None
@@ -251,6 +259,7 @@ class FaceTracker:
         radius = det.radii[keep]
         pts = det.centers[keep]
         # iterate the centroid to its fixed point, so a still marker stays exactly still
+        detected = pts.copy()
         nearest = _nearest_others(pts)
         for _ in range(10):
             new, contrast, area = refine_markers(channel, pts, radius_px=radius, others=pts[nearest])
@@ -259,6 +268,9 @@ class FaceTracker:
             pts = np.where(ok[:, None], new, pts)
             if done:
                 break
+        # a centre that wandered off its detection slid onto something darker next to the dot (the
+        # face's silhouette behind a dot seen edge-on at the jaw): that marker cannot be tracked
+        ok &= np.linalg.norm(pts - detected, axis=1) <= np.maximum(NEUTRAL_MAX_DRIFT_RADII * radius, 1.0)
         if not ok.all():
             marker_fp, radius, pts, contrast, area = marker_fp[ok], radius[ok], pts[ok], contrast[ok], area[ok]
             nearest = _nearest_others(pts)
@@ -287,11 +299,12 @@ class FaceTracker:
             layout = frontal_layout(self.target_fps)
             iod_px = assignment.layout_to_image.scale * float(np.linalg.norm(layout[lo] - layout[ro]))
         origin = pts[ref].mean(0)
-        z_ref = self.target_fps[marker_fp[ref], 2].mean()
+        sites = self.target_sites
+        z_ref = sites[marker_fp[ref], 2].mean()
         face = _to_face(pts, origin, iod_px)
         distance = self.config.camera_distance_iod
         offset = -_to_face(self._image_centre, origin, iod_px)
-        model = lift_neutral(face, (self.target_fps[marker_fp, 2] - z_ref) / self.target_iod, distance, offset)
+        model = lift_neutral(face, (sites[marker_fp, 2] - z_ref) / self.target_iod, distance, offset)
         pivot = self.target_fps[marker_fp[ref]].mean(0)
         fp_face = _to_face(assignment.layout_to_image.apply(frontal_layout(self.target_fps)), origin, iod_px)
         fp_face[marker_fp] = face
@@ -324,6 +337,7 @@ class FaceTracker:
             pos[idx[good]] = refined[good]
             new_found[idx[good]] = True
         pose = self._fit_pose(pos, new_found)
+        pose = self._drop_off_pose(pos, new_found, pose)
         disp = self._displacements(pose, pos, new_found)
         lost = np.flatnonzero(~new_found)
         if len(lost):
@@ -338,6 +352,49 @@ class FaceTracker:
             disp = self._offset_filter(disp, t)
             pose = _smooth_pose(self._pose_filter, pose, t)
         return self._result(t, "tracking", perf.retargeter(disp), pose)
+
+    def _pose_residual(self, pos: np.ndarray, which: np.ndarray, pose: HeadPose) -> np.ndarray:
+        """Pixel distance of the markers ``which`` from where ``pose`` puts them with their last
+        expression displacement (none for stable markers)."""
+        perf = self._performer
+        model = perf.model[which] + np.column_stack([self._disp[which], np.zeros(len(which))]) * (~perf.stable[which])[:, None]
+        pred = self._to_pixels(project(pose_points(pose, model), self.config.camera_distance_iod, perf.offset), which)
+        return np.linalg.norm(pos[which] - pred, axis=1)
+
+    def _drop_off_pose(self, pos: np.ndarray, found: np.ndarray, pose: HeadPose) -> HeadPose:
+        """Drift check of the stable markers: one that the head pose fitted without it places
+        farther than :data:`MAX_POSE_RESIDUAL_IOD` away has slid off its dot (onto an eye corner's
+        shadow as the head turns it edge-on); it is flagged lost (``found`` in place) and the pose
+        refitted. Checked only when the all-marker fit leaves a residual over half that; the
+        marker whose leave-one-out residual is largest goes."""
+        perf = self._performer
+        stable = np.flatnonzero(perf.stable & found)
+        if len(stable) < 5:
+            return pose
+        limit = MAX_POSE_RESIDUAL_IOD * perf.iod_px
+        res = self._pose_residual(pos, stable, pose)
+        if res.max() <= 0.5 * limit:
+            return pose
+        best = None
+        nose = fp_index("nose_tip")
+        for k in stable:
+            if perf.marker_fp[k] == nose:
+                continue  # the eye corners alone, nearly on a line, leave the pose's pitch free
+            trial = found.copy()
+            trial[k] = False
+            alt = self._fit_pose(pos, trial)
+            rest = stable[stable != k]
+            rr = self._pose_residual(pos, rest, alt).max()
+            if rr > 0.5 * limit:
+                continue  # the others do not agree either: not one marker's drift
+            r = self._pose_residual(pos, np.array([k]), alt)[0]
+            if getattr(self, "_dbg", False): print("LOO", perf.marker_fp[k], round(r, 2), round(rr, 2), round(limit, 2))
+            if r > limit and (best is None or r > best[0]):
+                best = (r, k, alt)
+        if best is None:
+            return pose
+        found[best[1]] = False
+        return best[2]
 
     def _displacements(self, pose: HeadPose, pos: np.ndarray, found: np.ndarray) -> np.ndarray:
         """(m, 2) expression displacements, face units: measured for found markers; for lost ones
@@ -414,6 +471,9 @@ class FaceTracker:
         pred = self._to_pixels(project(pose_points(pose, model), cfg.camera_distance_iod, perf.offset), lost)
         h, w = channel.shape
         reach = int(np.ceil(cfg.search_radius_iod * perf.iod_px))
+        # a stable marker moves only with the head: it is where the pose puts it (the drift check's
+        # bound) when at least 4 others fix the pose
+        stable_reach = MAX_POSE_RESIDUAL_IOD * perf.iod_px if (perf.stable & found).sum() >= 4 else reach
         others = pos[found]
         anchors = np.vstack([others, pred])
         owner = np.concatenate([np.full(len(others), -1), np.arange(len(lost))])
@@ -437,7 +497,7 @@ class FaceTracker:
                 areas = stats[1:, cv2.CC_STAT_AREA]
                 d = np.linalg.norm(cand - pred[k], axis=1)
                 bw, bh = stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]
-                plausible = (d <= reach) & (areas >= 0.3 * perf.area[i]) & (areas <= 3.0 * np.pi * (2 * r) ** 2)
+                plausible = (d <= (stable_reach if perf.stable[i] else reach)) & (areas >= 0.3 * perf.area[i]) & (areas <= 3.0 * np.pi * (2 * r) ** 2)
                 # a dot, not a piece of a crease or the lip slit: compact and not much elongated
                 plausible &= (np.maximum(bw, bh) <= SEARCH_MAX_ELONGATION * np.minimum(bw, bh) + 1) & (areas >= SEARCH_MIN_FILL * bw * bh)
                 nearest = owner[np.argmin(np.linalg.norm(cand[:, None] - anchors[None], axis=2), axis=1)]
@@ -481,6 +541,17 @@ class FaceTracker:
         # root joint: rotate about the rig point under the face-units origin, then translate
         translation = perf.pivot - pose.rotation @ perf.pivot + pose.translation * self.target_iod
         return FrameResult(t, status, markers, marked, found, offsets, pose.rotation.copy(), translation)
+
+
+def _marker_sites(target, fps: np.ndarray) -> np.ndarray:
+    """(30, 3) rest positions of the target's marker sites (:mod:`tracking.sites`: dots sit beside
+    creases, at other depths than their FPs) where the target has a mesh with FP anchors; else the FPs."""
+    if all(getattr(target, a, None) is not None for a in ("vertices", "faces", "fp_triangles", "fp_barycentric")):
+        try:
+            return site_positions(target)
+        except (ValueError, IndexError):
+            pass
+    return np.asarray(fps, dtype=np.float64)
 
 
 def _to_face(px: np.ndarray, origin: np.ndarray, iod_px: float) -> np.ndarray:

@@ -1,0 +1,104 @@
+"""rigging.features: FPs locked onto the lip line, on a synthetic mouth and on the reference itself."""
+import numpy as np
+import pytest
+
+from rigging import features as F
+from rigging.geometry import SurfaceLocator
+from rigging.rig import FP_NAMES, fp_index
+
+IOD = 1.0
+HALF_MOUTH = 0.2  # the synthetic crease runs over |x| < HALF_MOUTH (its corners)
+
+
+def _slit_mesh(open_slit: bool = False):
+    """A height field: a lip bump crossed at y = 0 by a crease over |x| < HALF_MOUTH, which ends
+    sharply there. Rows are dense near the crease (it is ~1 % IOD wide)."""
+    xs = np.arange(-0.4, 0.4001, 0.004)
+    ys = np.unique(np.r_[np.linspace(-0.3, 0.3, 41), np.linspace(-0.03, 0.03, 41)])
+    x, y = np.meshgrid(xs, ys)
+    z = 0.1 * np.exp(-(x ** 2 + y ** 2) / 0.3 ** 2)
+    fade = np.clip((HALF_MOUTH - np.abs(x)) / 0.004 + 0.5, 0.0, 1.0)
+    depth = 0.2 if open_slit else 0.03
+    z = z - depth * fade * np.exp(-(y / 0.005) ** 2)
+    v = np.c_[x.ravel(), y.ravel(), z.ravel()]
+    n, m = len(ys), len(xs)
+    idx = np.arange(n * m).reshape(n, m)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    f = np.vstack([np.c_[a, b, d], np.c_[a, d, c]])
+    return v, f
+
+
+def _fps_near(v, f, rng):
+    """30 FPs: the mouth ones near their synthetic truth (perturbed by up to 3 % IOD), the rest far."""
+    fp = np.zeros((len(FP_NAMES), 3))
+    fp[:, 1] = 0.8  # elsewhere
+    true = {"mouth_corner_l": (HALF_MOUTH, 0.0), "mouth_corner_r": (-HALF_MOUTH, 0.0),
+            "lip_upper_mid": (0.0, 0.02), "lip_lower_mid": (0.0, -0.02),
+            "lip_upper_l": (0.1, 0.02), "lip_upper_r": (-0.1, 0.02),
+            "lip_lower_l": (0.1, -0.02), "lip_lower_r": (-0.1, -0.02)}
+    for n, (x, y) in true.items():
+        fp[fp_index(n), :2] = np.array([x, y]) + rng.uniform(-0.03, 0.03, 2) * IOD
+    fp[:, 2] = 0.2
+    return SurfaceLocator(v, f).query(fp)[0]
+
+
+@pytest.mark.parametrize("open_slit", [False, True])
+def test_synthetic_crease_gives_its_corners(open_slit):
+    v, f = _slit_mesh(open_slit)
+    rng = np.random.default_rng(3)
+    fp = _fps_near(v, f, rng)
+    new, found = F.lock_features(v, f, fp, IOD)
+    assert found["mouth_corner_l"] and found["mouth_corner_r"]
+    for name, sgn in (("mouth_corner_l", 1.0), ("mouth_corner_r", -1.0)):
+        p = new[fp_index(name)]
+        assert abs(p[0] - sgn * HALF_MOUTH) < 0.01 * IOD, (name, p)
+        assert abs(p[1]) < 0.01 * IOD, (name, p)
+    # FPs away from the mouth are untouched.
+    np.testing.assert_array_equal(new[fp_index("nose_tip")], fp[fp_index("nose_tip")])
+
+
+def test_no_crease_keeps_the_warp():
+    v, f = _slit_mesh()
+    v[:, 2] = 0.1 * np.exp(-(v[:, 0] ** 2 + v[:, 1] ** 2) / 0.3 ** 2)  # smooth: no lip line
+    fp = _fps_near(v, f, np.random.default_rng(4))
+    new, found = F.lock_features(v, f, fp, IOD)
+    assert not any(found.values())
+    np.testing.assert_array_equal(new, fp)
+
+
+def test_reference_keeps_its_own_fps():
+    from rigging.reference import load_reference
+
+    ref = load_reference()
+    iod = ref.iod
+    loc = SurfaceLocator(ref.vertices, ref.faces)
+    rng = np.random.default_rng(0)
+    fp = ref.fp_positions.copy()
+    moved = [fp_index(n) for n in ("mouth_corner_l", "mouth_corner_r")]
+    fp[moved, :2] += rng.uniform(-0.02, 0.02, (2, 2)) * iod  # a warp 2 % IOD off
+    fp = loc.query(fp)[0]
+    new, found = F.lock_features(ref.vertices, ref.faces, fp, iod)
+    new = loc.query(new)[0]
+    assert found["mouth_corner_l"] and found["mouth_corner_r"]
+    err = np.linalg.norm(new - ref.fp_positions, axis=1) / iod
+    # x and y of the corners: within 1 % IOD (their depth is not seen from the front: the reference's
+    # corners lie inside its open slit).
+    err_xy = np.linalg.norm((new - ref.fp_positions)[:, :2], axis=1) / iod
+    assert err_xy[moved].max() < 0.01, err_xy[moved]
+    # The jaw points (found below the corners) stay within 2.5 % IOD (1.8 % measured: their x is the
+    # found corner's); the lip halfway points follow their corner by half; the rest stays put.
+    jaws = [fp_index("jaw_l"), fp_index("jaw_r")]
+    assert err[jaws].max() < 0.025, err[jaws]
+    others = [k for k, n in enumerate(FP_NAMES) if k not in moved + jaws and n not in F.FOLLOW_CORNER_FPS]
+    assert err[others].max() < 1e-5  # the reference is stored in float32
+
+
+def test_mouth_stage_is_fast_at_12k_triangles():
+    import time
+
+    v, f = _slit_mesh()
+    fp = _fps_near(v, f, np.random.default_rng(5))
+    F.lock_features(v, f, fp, IOD)
+    t = time.perf_counter()
+    F.lock_features(v, f, fp, IOD)
+    assert time.perf_counter() - t < 0.5  # budget 0.05 s; generous for shared CI machines
