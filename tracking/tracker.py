@@ -8,7 +8,9 @@
 2. later frames: pyramidal Lucas-Kanade with a forward-backward check moves each marker, and the
    dot's own sub-pixel centroid (:func:`tracking.markers.refine_markers`) corrects it, so the
    track does not drift; a marker whose dot is gone (occluded, out of frame) is flagged lost;
-3. head pose from the stable markers (:mod:`tracking.headpose`);
+3. head pose from the stable markers (:mod:`tracking.headpose`), their 3D layout the target's
+   marker sites (:mod:`tracking.sites`); a stable marker the pose fitted without it puts far
+   from where it is tracked has drifted off its dot and is flagged lost;
 4. lost markers are searched for near where the head pose and their last expression put them;
 5. displacements, head removed, in IODs, become FP offsets on the target (:mod:`tracking.retarget`),
    smoothed by a One Euro filter (:mod:`tracking.filters`).
@@ -67,7 +69,7 @@ SEARCH_MIN_FILL = 0.45
 NEUTRAL_MAX_DRIFT_RADII = 1.0
 
 #: A stable marker this far (IODs) from where the head pose fitted without it puts it is lost.
-MAX_POSE_RESIDUAL_IOD = 0.03
+MAX_POSE_RESIDUAL_IOD = 0.02
 
 #: Weight of an unstable marker in the head-pose fit when fewer than 4 stable ones are seen: enough
 #: to fix the pose, small enough that expression bends it little.
@@ -385,10 +387,9 @@ class FaceTracker:
             alt = self._fit_pose(pos, trial)
             rest = stable[stable != k]
             rr = self._pose_residual(pos, rest, alt).max()
-            if rr > 0.5 * limit:
+            if rr > 0.75 * limit:
                 continue  # the others do not agree either: not one marker's drift
             r = self._pose_residual(pos, np.array([k]), alt)[0]
-            if getattr(self, "_dbg", False): print("LOO", perf.marker_fp[k], round(r, 2), round(rr, 2), round(limit, 2))
             if r > limit and (best is None or r > best[0]):
                 best = (r, k, alt)
         if best is None:
@@ -467,7 +468,9 @@ class FaceTracker:
         nearest to it, so two hidden neighbours never swap or share a dot.
         """
         perf, cfg = self._performer, self.config
-        model = perf.model[lost] + np.column_stack([disp[lost], np.zeros(len(lost))])
+        # a stable marker is predicted where the head alone puts it: its last displacement may be
+        # the drift that lost it
+        model = perf.model[lost] + np.column_stack([disp[lost], np.zeros(len(lost))]) * (~perf.stable[lost])[:, None]
         pred = self._to_pixels(project(pose_points(pose, model), cfg.camera_distance_iod, perf.offset), lost)
         h, w = channel.shape
         reach = int(np.ceil(cfg.search_radius_iod * perf.iod_px))
@@ -547,11 +550,23 @@ def _marker_sites(target, fps: np.ndarray) -> np.ndarray:
     """(30, 3) rest positions of the target's marker sites (:mod:`tracking.sites`: dots sit beside
     creases, at other depths than their FPs) where the target has a mesh with FP anchors; else the FPs."""
     if all(getattr(target, a, None) is not None for a in ("vertices", "faces", "fp_triangles", "fp_barycentric")):
+        verts = np.asarray(target.vertices)
+        key = (id(target), verts.shape, hash(np.asarray(fps).tobytes()), hash(verts[:: max(len(verts) // 64, 1)].tobytes()))
+        hit = _SITE_CACHE.get(key)
+        if hit is not None and hit[0] is target:
+            return hit[1]
         try:
-            return site_positions(target)
+            sites = site_positions(target)
         except (ValueError, IndexError):
-            pass
+            return np.asarray(fps, dtype=np.float64)
+        if len(_SITE_CACHE) > 8:
+            _SITE_CACHE.clear()
+        _SITE_CACHE[key] = (target, sites)  # the search takes about a second
+        return sites
     return np.asarray(fps, dtype=np.float64)
+
+
+_SITE_CACHE: dict[tuple, tuple[object, np.ndarray]] = {}
 
 
 def _to_face(px: np.ndarray, origin: np.ndarray, iod_px: float) -> np.ndarray:

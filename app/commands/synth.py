@@ -3,7 +3,7 @@
 By default the built-in reference rig (or ``--rig RIG.glb``) is rendered offscreen with OpenGL
 (:class:`shaders.synth_render.GLMarkerRenderer`), animated by MakeHuman's expression units
 (:func:`rigging.reference.expression_units`) blended over time, with each crease FP's dot painted
-on smooth skin beside its crease (:func:`shaders.synth_render.marker_sites`; the truth's
+on smooth skin beside its crease (:func:`tracking.sites.marker_sites`; the truth's
 ``markers`` are the dots' centres, its ``fp_offsets`` the FPs' own); ``--renderer dots`` (or no OpenGL,
 with a warning) draws the 2D fallback face of :class:`tracking.synth.DotFaceRenderer` on the
 reference's FPs, animated by the same units.
