@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from rigging.errors import RigFileError
+from rigging import geometry
 from rigging.fileio import atomic_write_bytes
 from rigging.rig import FP_NAMES, JOINT_NAMES, MAX_INFLUENCES, ROOT_JOINT, Rig
 
@@ -212,17 +213,10 @@ def gltf_influences(joints: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(n, 3) float64 unit area-weighted vertex normals; +Z for vertices on no (or a flat-cancelling) face."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    normals = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(normals, f[:, c], face_n)
-    length = np.linalg.norm(normals, axis=1)
-    ok = length > 0
-    normals[ok] /= length[ok, None]
-    normals[~ok] = (0.0, 0.0, 1.0)
+    """(n, 3) float64 unit area-weighted vertex normals; +Z for vertices on no (or a flat-cancelling)
+    face, since glTF wants every NORMAL of unit length."""
+    normals = geometry.vertex_normals(vertices, faces)
+    normals[~normals.any(axis=1)] = (0.0, 0.0, 1.0)
     return normals
 
 

@@ -182,19 +182,6 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return np.unique(edges, axis=0)
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(n, 3) float64 area-weighted vertex normals on the CPU: the reference of the GPU normals pass."""
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    p0, p1, p2 = (vertices[faces[:, k]] for k in range(3))
-    face_normal = np.cross(p1 - p0, p2 - p0)
-    normals = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(normals, faces[:, k], face_normal)
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
-
-
 def _mat_bytes(matrix: np.ndarray) -> bytes:
     """A numpy (…, 4, 4) row-major matrix as the column-major float32 bytes GLSL wants."""
     return np.ascontiguousarray(np.swapaxes(np.asarray(matrix, dtype=np.float64), -1, -2), dtype=np.float32).tobytes()

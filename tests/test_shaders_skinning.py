@@ -6,7 +6,8 @@ import pytest
 
 from rigging.rig import FP_NAMES, JOINT_NAMES
 from rigging.skinning import skin
-from shaders.renderer import RigRenderer, vertex_face_csr, vertex_normals
+from rigging.geometry import vertex_normals
+from shaders.renderer import RigRenderer, vertex_face_csr
 from tests.conftest_gl import gl_ctx, random_rig, random_transforms, rotation  # noqa: F401 - fixture
 
 pytestmark = pytest.mark.gl
