@@ -72,7 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(default gl, falling back to dots without OpenGL)",
     )
     p.add_argument("--rig", help="rig to render with --renderer gl (.glb; default: the built-in reference rig)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 

@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"camera distance in IODs for perspective (default {CAMERA_DISTANCE_IOD:g}); 0 for orthographic",
     )
     p.add_argument("--max-frames", type=int, help="stop after this many frames")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
