@@ -12,72 +12,14 @@ import scipy.sparse
 import scipy.sparse.csgraph
 from scipy.spatial import cKDTree
 
+from rigging.geometry import closest_point_on_triangles, vertex_normals
+
 #: Nearest centroids per size class that :func:`closest_point_on_mesh` tests first; enough that
 #: the exact fallback (a ball query) is needed for few points near the surface.
 CLOSEST_CANDIDATES = 8
 #: Size classes of triangles in :func:`closest_point_on_mesh` (reach halves from one to the next;
 #: the last holds all smaller ones).
 REACH_CLASSES = 10
-
-
-def closest_point_on_triangles(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
-    """Closest point on triangles ``(a, b, c)`` to ``points``, row by row (Ericson, RTCD 5.1.5).
-
-    Parameters
-    ----------
-    points, a, b, c : (k, 3) float64
-
-    Returns
-    -------
-    closest : (k, 3) float64
-    barycentric : (k, 3) float64, weights of a, b, c (non-negative, summing to 1)
-    """
-    ab = b - a
-    ac = c - a
-    ap = points - a
-    d1 = np.einsum("ij,ij->i", ab, ap)
-    d2 = np.einsum("ij,ij->i", ac, ap)
-    bp = points - b
-    d3 = np.einsum("ij,ij->i", ab, bp)
-    d4 = np.einsum("ij,ij->i", ac, bp)
-    cp = points - c
-    d5 = np.einsum("ij,ij->i", ab, cp)
-    d6 = np.einsum("ij,ij->i", ac, cp)
-
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        v = np.where(denom != 0, vb / denom, 0.0)
-        w = np.where(denom != 0, vc / denom, 0.0)
-        bary = np.stack([1.0 - v - w, v, w], axis=1)  # interior case, overwritten below where needed
-
-        done = np.zeros(len(points), dtype=bool)
-
-        def assign(mask, bc):
-            nonlocal done
-            m = mask & ~done
-            bary[m] = bc[m]
-            done |= m
-
-        one = np.ones(len(points))
-        zero = np.zeros(len(points))
-        # Vertex regions.
-        assign((d1 <= 0) & (d2 <= 0), np.stack([one, zero, zero], 1))
-        assign((d3 >= 0) & (d4 <= d3), np.stack([zero, one, zero], 1))
-        assign((d6 >= 0) & (d5 <= d6), np.stack([zero, zero, one], 1))
-        # Edge regions.
-        t = np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0)
-        assign((vc <= 0) & (d1 >= 0) & (d3 <= 0), np.stack([1 - t, t, zero], 1))
-        t = np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0)
-        assign((vb <= 0) & (d2 >= 0) & (d6 <= 0), np.stack([1 - t, zero, t], 1))
-        t = np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) / ((d4 - d3) + (d5 - d6)), 0.0)
-        assign((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), np.stack([zero, 1 - t, t], 1))
-    bary = np.clip(bary, 0.0, 1.0)
-    bary /= bary.sum(axis=1, keepdims=True)
-    closest = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
-    return closest, bary
 
 
 def closest_point_on_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *,
@@ -353,18 +295,9 @@ def relax_on_surface(vertices: np.ndarray, faces: np.ndarray, surface_vertices: 
     v, tri, bary, _ = closest_point_on_mesh(surface_vertices, surface_faces, v)
     for _ in range(iterations):
         mean = (adj @ v) / np.maximum(deg, 1)[:, None]
-        normals = _vertex_normals(v, faces)
+        normals = vertex_normals(v, faces)
         d = mean - v
         d -= np.einsum("ij,ij->i", d, normals)[:, None] * normals
         moved = v + step * d * free[:, None]
         v, tri, bary, _ = closest_point_on_mesh(surface_vertices, surface_faces, moved)
     return v, tri, bary
-
-
-def _vertex_normals(vertices, faces):
-    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
-    vn = np.zeros_like(vertices)
-    for i in range(3):
-        np.add.at(vn, faces[:, i], fn)
-    norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    return vn / np.where(norm > 0, norm, 1.0)
