@@ -32,15 +32,24 @@ from rigging.rig import fp_index
 PIXEL_IOD = 0.0035
 #: Half width and half height of the mouth depth image around the warped mouth centre.
 HALF_WIDTH_IOD = 0.3
-HALF_HEIGHT_IOD = 0.1
+HALF_HEIGHT_IOD = 0.25
 #: The lip line is a crease: its depth lies below the mean of the surface this far above and below
 #: (about 1 mm) ...
 CREASE_OFFSET_IOD = 0.0105
 #: ... by at least this much (about 0.9 mm); the crease's lateral end, where it fades below this, is
 #: the mouth corner (measured on the dev faces: the ends agree with the true corners to ~1 mm).
 CREASE_DEPTH_IOD = 0.01
-#: The crease is searched this far above and below the warped lip midline midpoint ...
-CREASE_BAND_IOD = 0.06
+#: The crease is searched this far above and below the warped lip midline midpoint: the warp can
+#: miss a long upper lip by a whole lip height (0.1 IOD) ...
+CREASE_BAND_IOD = 0.2
+#: ... where other creases lie too (the nose base, the mentolabial fold): each one in the band is
+#: followed sideways and the lip line is the widest (the nose base spans ~0.1-0.15 IOD, the lip line
+#: ~0.5); creases within this share of the widest width count as tied, and the nearest one wins.
+CREASE_TIE = 0.8
+#: A lip line at least this wide (IOD) is clearly the mouth: the mouth FPs may then move with it by up
+#: to :data:`LINE_MAX_MOVE_IOD` (the warp's whole-mouth error), not just :data:`CORNER_MAX_MOVE_IOD`.
+CONFIDENT_WIDTH_IOD = 0.3
+LINE_MAX_MOVE_IOD = 0.2
 #: ... and followed sideways, column by column, moving at most this many pixels up or down per column.
 CREASE_STEP_PX = 2
 #: The crease may fade for up to this many columns (about 1 mm) and go on (a coarse mesh's facets).
@@ -50,6 +59,14 @@ CREASE_GAP_PX = 3
 CORNER_WINDOW_PX = 3
 #: ... but no deeper than this behind the front-most one there (not the mouth's inside through a hole).
 CORNER_MAX_DEPTH_IOD = 0.05
+#: The lip line's height at the midline above the midpoint of the two lip midline FPs, on the
+#: reference (measured by :func:`trace_lip_line` on the reference rig).
+LINE_OFFSET_IOD = -0.016
+#: The mouth follows its lip line only when the warp missed it by more than this (IOD).
+SHIFT_MIN_IOD = 0.03
+#: The FPs that move with the lip line.
+MOUTH_FPS = ("mouth_corner_l", "mouth_corner_r", "lip_upper_mid", "lip_lower_mid", "lip_upper_l", "lip_upper_r",
+             "lip_lower_l", "lip_lower_r")
 #: A crease end is accepted as a mouth corner only within this distance of the warp's estimate.
 CORNER_MAX_MOVE_IOD = 0.08
 #: The most anterior lip point is searched this far above / below the lip line.
@@ -131,7 +148,8 @@ def crease_strength(img: MouthImage, iod: float) -> np.ndarray:
 
 def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Follow the lip crease from the midline sideways.
+    """Find the lip line: every crease crossing the midline within :data:`CREASE_BAND_IOD` of
+    ``mid_xy`` is followed sideways (:func:`follow_crease`) and the widest wins (:data:`CREASE_TIE`).
 
     Returns
     -------
@@ -150,14 +168,32 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray
     lo, hi = max(int(im) - band, 0), min(int(im) + band + 1, h)
     if hi <= lo:
         return None
-    i0 = lo + int(np.argmax(s[lo:hi, jm]))
-    if s[i0, jm] < thr:
+    col = s[lo:hi, jm]
+    # One candidate per crease: the strongest row of each run of rows above the threshold.
+    above = np.r_[False, col >= thr, False]
+    starts, stops = np.flatnonzero(~above[:-1] & above[1:]), np.flatnonzero(above[:-1] & ~above[1:])
+    lines = []
+    for a, b in zip(starts, stops):
+        i0 = lo + a + int(np.argmax(col[a:b]))
+        line = follow_crease(s, i0, jm, thr)
+        lines.append((line[2][1] - line[2][0], abs(i0 - im), line))
+    if not lines:
         return None
+    widest = max(width for width, _, _ in lines)
+    tied = [c for c in lines if c[0] >= CREASE_TIE * widest]
+    return min(tied, key=lambda c: c[1])[2]
+
+
+def follow_crease(s: np.ndarray, i0: int, jm: int, thr: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Follow the crease through pixel (``i0``, ``jm``) of the strength image ``s`` both ways,
+    column by column (:data:`CREASE_STEP_PX`, :data:`CREASE_GAP_PX`); returns (cols, rows, ends)."""
+    h, w = s.shape
     rows = {jm: float(i0)}
     ends = {}
     for step in (1, -1):
         i, j = i0, jm  # last column with a crease, and its row
         gap = 0
+        end = float(j)
         while True:
             jn = j + step * (gap + 1)
             if not 0 <= jn < w:
@@ -253,8 +289,7 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     """
     fp = np.array(fp, dtype=np.float64)
     fp0 = fp.copy()
-    names = ["mouth_corner_l", "mouth_corner_r", "lip_upper_l", "lip_upper_r", "lip_lower_l", "lip_lower_r"]
-    found = {n: False for n in names}
+    found = {n: False for n in MOUTH_FPS}
     cl, cr = fp[fp_index("mouth_corner_l")], fp[fp_index("mouth_corner_r")]
     um, lm = fp[fp_index("lip_upper_mid")], fp[fp_index("lip_lower_mid")]
     mid = 0.5 * (um + lm)
@@ -264,6 +299,17 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     if line is None:
         return fp, found
     cols, rows, ends = line
+    width = (ends[1] - ends[0]) * PIXEL_IOD
+    jm = int(round(img.col(mid[0])))
+    if width >= CONFIDENT_WIDTH_IOD and cols[0] <= jm <= cols[-1]:
+        # A clear lip line: the whole mouth follows it vertically when the warp missed it.
+        line_y = img.xy(rows[jm - cols[0]], jm)[1]
+        shift = line_y - (mid[1] + LINE_OFFSET_IOD * iod)
+        if SHIFT_MIN_IOD * iod < abs(shift) < LINE_MAX_MOVE_IOD * iod:
+            for n in MOUTH_FPS:
+                fp[fp_index(n), 1] += shift
+                found[n] = True
+            fp0 = fp.copy()
     corner = {}
     for side, sgn, end in (("l", 1.0, ends[1]), ("r", -1.0, ends[0])):
         k = fp_index(f"mouth_corner_{side}")

@@ -55,6 +55,12 @@ FACE_RADIUS_IOD = 0.75
 REF_SAMPLES = 1500
 TARGET_SAMPLES = 2500
 
+#: When a locked FP (rigging.features) moved more than this (fraction of the IOD) from where the
+#: refinement put it, the refinement runs again with the locked FPs as anchors ...
+REANCHOR_IOD = 0.04
+#: ... on this schedule ((stiffness, anchor weight, rounds) as rigging.refine.NICP_SCHEDULE).
+ANCHORED_SCHEDULE = ((100.0, 0.01, 3), (30.0, 0.01, 3), (10.0, 0.01, 3), (3.0, 0.01, 3), (1.0, 0.01, 3))
+
 #: Confidence below this adds a warning to the report.
 LOW_CONFIDENCE = 0.5
 
@@ -320,7 +326,20 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         fp_lock, locked = lock_features(v, fs, fp_snap, iod)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         if len(moved):
+            before = fp_snap[moved].copy()
             fp_snap[moved] = tloc.query(fp_lock[moved])[0]
+            if np.linalg.norm(fp_snap[moved] - before, axis=1).max() > REANCHOR_IOD * iod:
+                # A feature (the lip line) was far from where the registration put it, so the dense
+                # registration missed that region too: refine again with the locked FPs as anchors,
+                # so that the weights follow the features as the FPs do.
+                xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, ref.fp_positions[moved],
+                                        fp_snap[moved], iod, tar_vertex_normals=tn_v, schedule=ANCHORED_SCHEDULE)
+                fwd = MeshWarp(fv, ff, xdef, cache=True)
+                inv = MeshWarp(xdef, ff, fv)
+                inv.fallback = smooth_warp(xdef, fv, iod)
+                locked_pos = fp_snap[moved]
+                fp_snap = tloc.query(fwd(ref.fp_positions))[0]
+                fp_snap[moved] = locked_pos
     done("fps")
 
     # --- dense -------------------------------------------------------------------------------
