@@ -167,7 +167,7 @@ class FaceLocation:
     similarity: Similarity  # target -> reference frame (no rotation)
     score: float
     iod_target: float       # estimated IOD in target units
-    candidates: list = None  # the best few (score, Similarity), best first
+    candidates: list = None  # the best placement at each scale (score, Similarity), best first
 
 
 def locate_face(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray, *,
@@ -204,7 +204,7 @@ def locate_face(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
     if not found:
         raise ValueError("no placement of the face template overlaps the mesh")
     found.sort(key=lambda c: -c[0])
-    cands = [(sc, _placement(template, img, pt, *arg)) for sc, arg in found[:CANDIDATES]]
+    cands = [(sc, _placement(template, img, pt, *arg)) for sc, arg in found]
     return FaceLocation(cands[0][1], cands[0][0], template.iod / cands[0][1].scale, cands)
 
 
@@ -236,9 +236,13 @@ def _scaled_template(template: FaceTemplate, k: float, engine: _MaskedNCC) -> _S
     return cached
 
 
-#: Template placements handed on to the ICP, which picks the one that fits the surface best (NCC
-#: alone favours small templates, which match by chance more easily).
+#: Template placements (per yaw) handed on to the ICP, which picks the one that fits the surface
+#: best (NCC alone favours small templates, which match by chance more easily) ...
 CANDIDATES = 3
+#: ... and when even the best of those fits worse than this (ICP residual over the IOD; a good frame
+#: fits to ~0.03), the best placements at every other scale too (a face mask whose brow and eyes
+#: matched the template's nose and mouth at twice the size: 0.16 -> 0.03).
+RETRY_RESIDUAL_IOD = 0.06
 
 
 def _placement(template, img, pt, k, ij, shape) -> Similarity:
@@ -343,7 +347,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
         turn = Similarity(1.0, rot, c - rot @ c)
         loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn)
-        cands += [(score, init.compose(turn)) for score, init in loc.candidates]
+        cands.append([(score, init.compose(turn)) for score, init in loc.candidates])
     from rigging.geometry import used_vertices, vertex_normals
 
     used = used_vertices(faces, len(vertices))
@@ -355,11 +359,16 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     sub = ref_points[pick]
     subn = None if ref_normals is None else ref_normals[pick]
     best = None
-    for score, init in cands:
-        sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree,
-                                     ref_normals=subn, target_normals=tn)
-        if best is None or res < best[1]:
-            best = (sim, res, score)
+    first = [c for per_yaw in cands for c in per_yaw[:CANDIDATES]]
+    rest = [c for per_yaw in cands for c in per_yaw[CANDIDATES:]]
+    for batch in (first, rest):
+        if best is not None and best[1] <= RETRY_RESIDUAL_IOD * template.iod:
+            break
+        for score, init in batch:
+            sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree,
+                                         ref_normals=subn, target_normals=tn)
+            if best is None or res < best[1]:
+                best = (sim, res, score)
     sim, res = refine_similarity(ref_points, pts, best[0], iterations=15, with_rotation=with_rotation, tree=tree,
                                  ref_normals=ref_normals, target_normals=tn)
     return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation)}

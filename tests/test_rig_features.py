@@ -57,6 +57,29 @@ def test_synthetic_crease_gives_its_corners(open_slit):
     np.testing.assert_array_equal(new[fp_index("nose_tip")], fp[fp_index("nose_tip")])
 
 
+def test_mouth_missed_by_a_lip_height_follows_the_lip_line():
+    """The warp put the whole mouth 0.1 IOD too high (a long upper lip), next to a short crease (the
+    nose base): the widest crease is the lip line, and every mouth FP moves down with it."""
+    v, f = _slit_mesh()
+    # A nose-base crease above: 0.1 IOD wide, at y = 0.14.
+    nose = np.clip((0.05 - np.abs(v[:, 0])) / 0.004 + 0.5, 0.0, 1.0) * np.exp(-((v[:, 1] - 0.14) / 0.005) ** 2)
+    v[:, 2] -= 0.03 * nose
+    fp0 = _fps_near(v, f, np.random.default_rng(6))
+    fp = fp0.copy()
+    mouth = [fp_index(n) for n in F.MOUTH_FPS]
+    fp[mouth, 1] += 0.1 * IOD
+    fp = SurfaceLocator(v, f).query(fp)[0]
+    new, found = F.lock_features(v, f, fp, IOD)
+    assert all(found[n] for n in F.MOUTH_FPS), found
+    for name, sgn in (("mouth_corner_l", 1.0), ("mouth_corner_r", -1.0)):
+        p = new[fp_index(name)]
+        assert abs(p[0] - sgn * HALF_MOUTH) < 0.01 * IOD and abs(p[1]) < 0.01 * IOD, (name, p)
+    # The lip midpoints keep their place relative to the line (the synthetic truth +-0.02, warp
+    # error up to 0.03, and the reference's line offset).
+    for name, y in (("lip_upper_mid", 0.02), ("lip_lower_mid", -0.02)):
+        assert abs(new[fp_index(name), 1] - y) < 0.05 * IOD, (name, new[fp_index(name)])
+
+
 def test_no_crease_keeps_the_warp():
     v, f = _slit_mesh()
     v[:, 2] = 0.1 * np.exp(-(v[:, 0] ** 2 + v[:, 1] ** 2) / 0.3 ** 2)  # smooth: no lip line

@@ -110,6 +110,20 @@ def test_holes_and_extra_parts(faces, reference):
     assert r.report["rigid_parts"]
 
 
+def test_face_mask_needs_the_frame_retry(reference):
+    """A face mask (seed 5038) whose brow and eyes match the template's nose and mouth at twice the
+    size among the first placements: the poor ICP fit sends the frame search to the other scales."""
+    from rigging.pipeline import rig
+    from tools.evalfaces import eval_set
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        face = next(iter(eval_set([5038], ["face_mask/m"], reference=reference)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["icp_residual_iod"] < 0.05
+    assert _err(r.rig.fp_positions, face.fp_true) < FP_ERROR_BOUND  # 3.9 % measured; 68 % before
+
+
 def test_bad_input_raises_easyrig_error(reference):
     from rigging.errors import EasyrigError
     from rigging.pipeline import rig
