@@ -7,8 +7,14 @@ per vertex), in one run and on one context:
 - CPU: numpy skinning (rigging.skinning.skin) -> upload -> the same GPU normals -> the same shading.
 
 Each frame poses the rig with new FP offsets and waits for the GPU to finish (``ctx.finish()``);
-nothing is read back. Run: ``EASYRIG_GL=egl python -m bench.render_bench [--frames N]``.
+nothing is read back. GPU and CPU frames alternate, so load from elsewhere on the machine slows both
+alike. Run: ``EASYRIG_GL=egl python -m bench.render_bench [--frames N] [--passes]``.
 Targets on Mesa llvmpipe, 2 cores: >= 60 fps at 50k vertices; GPU no slower than CPU at 200k.
+
+``--passes`` adds where a GPU frame's time goes, each part timed alone up to ``ctx.finish()``:
+skinning + normals (:meth:`RigRenderer.update` after new transforms), the normals alone (after
+:meth:`RigRenderer.set_skinned_positions` of fixed positions: upload + normals), and the drawing
+(clear + shading, nothing to recompute).
 """
 from __future__ import annotations
 
@@ -50,21 +56,28 @@ def face_like_rig(side: int, seed: int = 0) -> Rig:
     return Rig(vertices=vertices, faces=faces, fp_positions=fp, head_position=np.zeros(3), joints=joints, weights=weights)
 
 
-def time_frames(step, frames: int) -> float:
-    """Median seconds per call of ``step(k)`` over ``frames`` calls, after two warm-up calls."""
-    step(0)
-    step(1)
-    times = []
+def time_frames(*steps, frames: int) -> list[float]:
+    """Median seconds per call of each ``step(k)`` over ``frames`` calls, after two warm-up calls.
+
+    The steps take turns (frame k of every step, then frame k + 1, ...), so a burst of load from
+    elsewhere on the machine slows them alike and their ratio stays fair.
+    """
+    for step in steps:
+        step(0)
+        step(1)
+    times: list[list[float]] = [[] for _ in steps]
     for k in range(frames):
-        start = time.perf_counter()
-        step(k + 2)
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
+        for step, record in zip(steps, times):
+            start = time.perf_counter()
+            step(k + 2)
+            record.append(time.perf_counter() - start)
+    return [float(np.median(t)) for t in times]
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=30, help="timed frames per path and size (default 30)")
+    parser.add_argument("--passes", action="store_true", help="also time the parts of a GPU frame")
     args = parser.parse_args(argv)
     ctx = default_context()
     renderer = RigRenderer(ctx)
@@ -72,6 +85,7 @@ def main(argv: list[str] | None = None) -> None:
     rng = np.random.default_rng(1)
     print(f"platform {ctx.extra['platform']}: {ctx.info['GL_RENDERER']}, {SIZE[0]}x{SIZE[1]}, median of {args.frames} frames")
     print(f"{'vertices':>9} {'triangles':>9} | {'GPU ms':>7} {'GPU fps':>7} | {'CPU ms':>7} {'CPU fps':>7} | {'CPU/GPU':>7}")
+    parts = []
     for side in GRID_SIDES:
         rig = face_like_rig(side)
         renderer.upload(rig)
@@ -89,10 +103,32 @@ def main(argv: list[str] | None = None) -> None:
             renderer.draw(target.framebuffer, camera)
             ctx.finish()
 
-        gpu = time_frames(gpu_frame, args.frames)
-        cpu = time_frames(cpu_frame, args.frames)
+        gpu, cpu = time_frames(gpu_frame, cpu_frame, frames=args.frames)
         print(f"{len(rig.vertices):>9} {len(rig.faces):>9} | {1e3 * gpu:7.1f} {1 / gpu:7.1f} | "
               f"{1e3 * cpu:7.1f} {1 / cpu:7.1f} | {cpu / gpu:7.2f}")
+        if args.passes:
+            fixed = skin(rig.vertices, rig.joints, rig.weights, poses[0])
+
+            def skin_normals(k: int) -> None:
+                renderer.set_transforms(poses[k])
+                renderer.update()
+                ctx.finish()
+
+            def normals_only(k: int) -> None:
+                renderer.set_skinned_positions(fixed)
+                renderer.update()
+                ctx.finish()
+
+            def draw_only(k: int) -> None:
+                renderer.draw(target.framebuffer, camera)
+                ctx.finish()
+
+            times = time_frames(skin_normals, normals_only, draw_only, frames=args.frames)
+            parts.append((len(rig.vertices), [1e3 * t for t in times]))
+    if parts:
+        print(f"GPU frame parts, ms: {'vertices':>9} | {'skin+normals':>12} {'upload+normals':>14} {'draw':>7}")
+        for n, (a, b, c) in parts:
+            print(f"{'':21}{n:>9} | {a:12.1f} {b:14.1f} {c:7.1f}")
     target.release()
     renderer.release()
 

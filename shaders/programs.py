@@ -19,13 +19,21 @@ GLSL_DIR = Path(__file__).resolve().parent / "glsl"
 MAX_JOINTS = 128
 
 #: Program name -> {stage: file}. Stages: vertex, fragment, geometry, compute; ``varyings`` lists the
-#: transform-feedback outputs of a vertex-only program.
+#: transform-feedback outputs of a vertex-only program; ``defines`` are ``#define`` lines of this
+#: program (after the caller's), which pick a variant of shared sources.
+#: The skin shading comes in variants rather than runtime branches (see ``shade.frag``): with a
+#: texture (``USE_TEXTURE``) and with marker dots (``USE_MARKERS``).
 PROGRAMS: dict[str, dict[str, object]] = {
     "skin": {"vertex": "skin.vert", "varyings": ("out_position",)},
     "face_normals": {"compute": "face_normals.comp"},
     "vertex_normals": {"compute": "vertex_normals.comp"},
     "shade": {"vertex": "shade.vert", "fragment": "shade.frag"},
-    "heatmap": {"vertex": "shade.vert", "fragment": "heatmap.frag"},
+    "shade_textured": {"vertex": "shade.vert", "fragment": "shade.frag", "defines": {"USE_TEXTURE": 1}},
+    "shade_marked": {"vertex": "shade.vert", "fragment": "shade.frag", "defines": {"USE_MARKERS": 1}},
+    "shade_textured_marked": {
+        "vertex": "shade.vert", "fragment": "shade.frag", "defines": {"USE_TEXTURE": 1, "USE_MARKERS": 1},
+    },
+    "heatmap": {"vertex": "shade.vert", "fragment": "heatmap.frag", "defines": {"USE_HEAT": 1}},
     "depth_view": {"vertex": "shade.vert", "fragment": "depth_view.frag"},
     "wireframe": {"vertex": "wire.vert", "fragment": "flat.frag"},
     "points": {"vertex": "points.vert", "fragment": "points.frag"},
@@ -34,6 +42,9 @@ PROGRAMS: dict[str, dict[str, object]] = {
 }
 
 _STAGE_ARGS = {"vertex": "vertex_shader", "fragment": "fragment_shader", "geometry": "geometry_shader"}
+
+#: Keys of a :data:`PROGRAMS` entry that are not stage files.
+NON_FILE_KEYS = ("varyings", "defines")
 _VERSION_LINE = re.compile(r"^\s*#version[^\n]*\n", re.MULTILINE)
 
 
@@ -72,6 +83,7 @@ def load_program(
         spec = PROGRAMS[name]
     except KeyError:
         raise KeyError(f"unknown shader program {name!r}; known programs: {', '.join(PROGRAMS)}") from None
+    defines = {**(defines or {}), **dict(spec.get("defines", {}))}  # type: ignore[arg-type]
     if "compute" in spec:
         return ctx.compute_shader(load_source(str(spec["compute"]), defines=defines))
     kwargs = {

@@ -13,6 +13,11 @@ Per frame, on the GPU:
 3. drawing (``shade`` / ``heatmap`` / ``depth_view``, then the overlays ``wireframe``, ``points``,
    ``labels``) from those two buffers.
 
+Both per-vertex buffers hold one vec4 per vertex (xyz and a pad): the compute passes read and write
+whole vec4s, which llvmpipe does faster than three scattered floats. The skin shading is one of four
+program variants (plain, textured, marked, both; see ``programs.PROGRAMS``), so a draw carries only
+the varyings it uses.
+
 Typical use::
 
     renderer = RigRenderer(ctx)
@@ -224,6 +229,7 @@ class RigRenderer:
     def __init__(self, ctx: moderngl.Context) -> None:
         self.ctx = ctx
         defines = {"MAX_JOINTS": MAX_JOINTS, "MAX_LABELS": MAX_LABELS, "MAX_MARKERS": MAX_MARKERS}
+        self._defines = defines
         self._programs = {
             name: load_program(ctx, name, defines=defines)
             for name in ("skin", "face_normals", "vertex_normals", "shade", "heatmap", "depth_view",
@@ -280,12 +286,11 @@ class RigRenderer:
         b["edges"] = ctx.buffer(np.ascontiguousarray(unique_edges(rig.faces), dtype=np.uint32))
         b["offsets"] = ctx.buffer(offsets)
         b["face_ids"] = ctx.buffer(face_ids)
-        b["skinned"] = ctx.buffer(reserve=n * 12)
-        b["normals"] = ctx.buffer(reserve=n * 12)
+        b["skinned"] = ctx.buffer(reserve=n * 16)  # vec4 per vertex (w = 1), see the module docstring
+        b["normals"] = ctx.buffer(reserve=n * 16)  # vec4 per vertex (w = 0)
         b["face_normals"] = ctx.buffer(reserve=m * 16)
         b["heat"] = ctx.buffer(reserve=n * 4)
         b["fp"] = ctx.buffer(reserve=len(FP_NAMES) * 12)
-        self._has_texture = texture is not None
         if texture is not None:
             uv = np.asarray(uv, dtype=np.float32)
             if uv.shape != (n, 2):
@@ -306,23 +311,38 @@ class RigRenderer:
             (b["joints"], "4i 4i", "in_joints0", "in_joints1"),
             (b["weights"], "4f 4f", "in_weights0", "in_weights1"),
         ])
-        for name in ("shade", "heatmap", "depth_view"):
-            self._vaos[name] = ctx.vertex_array(p[name], [
-                (b["skinned"], "3f", "in_position"),
-                (b["normals"], "3f", "in_normal"),
-                (b["uv"], "2f", "in_uv"),
-                (b["heat"], "f", "in_heat"),
-                (b["rest"], "3f", "in_rest"),
-            ], index_buffer=b["faces"], index_element_size=4, skip_errors=True)
         self._vaos["wireframe"] = ctx.vertex_array(
-            p["wireframe"], [(b["skinned"], "3f", "in_position")], index_buffer=b["edges"], index_element_size=4
+            p["wireframe"], [(b["skinned"], "3f 4x", "in_position")], index_buffer=b["edges"], index_element_size=4
         )
         self._vaos["points"] = ctx.vertex_array(p["points"], [(b["fp"], "3f", "in_position")])
         self.rig = rig
+        self._max_joint = int(rig.joints.max())  # checked against every set_transforms, so kept
         self._heat_fp = None
         self._dirty = True
         self._gpu_skinning = True
         self.set_transforms(np.tile(np.eye(4), (len(JOINT_NAMES), 1, 1)))
+
+    def _program(self, name: str) -> moderngl.Program:
+        """Program ``name`` of :data:`shaders.programs.PROGRAMS`, compiled on first use."""
+        if name not in self._programs:
+            self._programs[name] = load_program(self.ctx, name, defines=self._defines)
+        return self._programs[name]
+
+    def _surface_vao(self, name: str) -> moderngl.VertexArray:
+        """The vertex array of surface program ``name`` over the rig's buffers, made on first use.
+
+        Inputs a variant does not declare are skipped, so each draw fetches only what it uses.
+        """
+        if name not in self._vaos:
+            b = self._buffers
+            self._vaos[name] = self.ctx.vertex_array(self._program(name), [
+                (b["skinned"], "3f 4x", "in_position"),
+                (b["normals"], "3f 4x", "in_normal"),
+                (b["uv"], "2f", "in_uv"),
+                (b["heat"], "f", "in_heat"),
+                (b["rest"], "3f", "in_rest"),
+            ], index_buffer=b["faces"], index_element_size=4, skip_errors=True)
+        return self._vaos[name]
 
     def release_rig(self) -> None:
         """Free the GL objects of the uploaded rig."""
@@ -350,8 +370,8 @@ class RigRenderer:
         transforms = np.asarray(transforms, dtype=np.float64)
         if transforms.ndim != 3 or transforms.shape[1:] != (4, 4) or not 0 < len(transforms) <= MAX_JOINTS:
             raise ValueError(f"transforms must be (J, 4, 4) with 0 < J <= {MAX_JOINTS}; got {transforms.shape}")
-        if rig.joints.max() >= len(transforms):
-            raise ValueError(f"the rig uses joint {rig.joints.max()} but only {len(transforms)} transforms came")
+        if self._max_joint >= len(transforms):
+            raise ValueError(f"the rig uses joint {self._max_joint} but only {len(transforms)} transforms came")
         if not np.all(np.isfinite(transforms)):
             raise ValueError("transforms must be finite")
         self._transforms = transforms
@@ -375,7 +395,9 @@ class RigRenderer:
         positions = np.asarray(positions)
         if positions.shape != rig.vertices.shape:
             raise ValueError(f"positions must be {rig.vertices.shape}; got {positions.shape}")
-        self._buffers["skinned"].write(np.ascontiguousarray(positions, dtype=np.float32))
+        padded = np.ones((len(positions), 4), dtype=np.float32)
+        padded[:, :3] = positions
+        self._buffers["skinned"].write(padded)
         self._gpu_skinning = False
         self._dirty = True
 
@@ -410,13 +432,13 @@ class RigRenderer:
         """(n, 3) float64 skinned positions read back from the GPU (transform feedback output)."""
         rig = self._require_rig()
         self.update()
-        return np.frombuffer(self._buffers["skinned"].read(), dtype=np.float32).reshape(-1, 3).astype(np.float64)
+        return np.frombuffer(self._buffers["skinned"].read(), dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
 
     def skinned_normals(self) -> np.ndarray:
         """(n, 3) float64 unit normals of the skinned mesh read back from the GPU (0 where undefined)."""
         self._require_rig()
         self.update()
-        return np.frombuffer(self._buffers["normals"].read(), dtype=np.float32).reshape(-1, 3).astype(np.float64)
+        return np.frombuffer(self._buffers["normals"].read(), dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
 
     @property
     def fp_positions(self) -> np.ndarray:
@@ -478,29 +500,38 @@ class RigRenderer:
         name = {"skin": "shade", "heatmap": "heatmap", "depth": "depth_view"}.get(options.surface)
         if name is None:
             raise ValueError(f"DrawOptions.surface must be 'skin', 'heatmap', 'depth' or None; got {options.surface!r}")
-        program = self._programs[name]
-        self._set_camera(program, view, projection)
+        markers = self._markers(options, rig) if name == "shade" else None
         if name == "shade":
-            program["base_color"].value = SKIN_COLOR
+            name += ("_textured" if self._texture is not None else "") + ("_marked" if markers is not None else "")
+        program = self._program(name)
+        self._set_camera(program, view, projection)
+        if name.startswith("shade"):
             program["rim_strength"].value = options.rim_strength
-            program["use_texture"].value = self._has_texture
             if self._texture is not None:
                 self._texture.use(0)
                 program["albedo"].value = 0
-            self._set_markers(program, options, rig)
+            else:
+                program["base_color"].value = SKIN_COLOR
+            if markers is not None:
+                program["n_markers"].value = markers[0]
+                program["marker_rest"].write(markers[1].tobytes())
+                program["marker_radius"].value = float(options.marker_radius)
+                program["marker_color"].value = tuple(float(c) for c in options.marker_color)
         elif name == "heatmap":
             self._upload_heat(options.heatmap_fp, rig)
         else:
             distance = np.linalg.norm(np.asarray(camera_eye(view)) - rig.vertices.mean(axis=0))
             radius = float(np.linalg.norm(rig.vertices - rig.vertices.mean(axis=0), axis=1).max())
             program["depth_range"].value = (max(float(distance - radius), 0.0), float(distance))
-        self._vaos[name].render(moderngl.TRIANGLES)
+        self._surface_vao(name).render(moderngl.TRIANGLES)
 
-    def _set_markers(self, program: moderngl.Program, options: DrawOptions, rig: Rig) -> None:
+    @staticmethod
+    def _markers(options: DrawOptions, rig: Rig) -> tuple[int, np.ndarray] | None:
+        """The marker dots to paint: their count k and (MAX_MARKERS, 3) float32 rest positions
+        (the first k rows); None when ``options`` paints none."""
         names = FP_NAMES if options.marker_fps is None else tuple(options.marker_fps)
         if options.marker_radius <= 0 or not names:
-            program["n_markers"].value = 0
-            return
+            return None
         if len(names) > MAX_MARKERS:
             raise ValueError(f"at most {MAX_MARKERS} marker dots; got {len(names)}")
         rest = np.zeros((MAX_MARKERS, 3), dtype=np.float32)
@@ -511,10 +542,7 @@ class RigRenderer:
             if given.shape != (len(names), 3):
                 raise ValueError(f"marker_positions must be ({len(names)}, 3), one per marked FP; got shape {given.shape}")
             rest[: len(names)] = given
-        program["n_markers"].value = len(names)
-        program["marker_rest"].write(rest.tobytes())
-        program["marker_radius"].value = float(options.marker_radius)
-        program["marker_color"].value = tuple(float(c) for c in options.marker_color)
+        return len(names), rest
 
     def _upload_heat(self, fp_name: str, rig: Rig) -> None:
         if fp_name == self._heat_fp:

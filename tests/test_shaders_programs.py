@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import pytest
 
-from shaders.programs import GLSL_DIR, MAX_JOINTS, PROGRAMS, ShaderNotFoundError, load_program, load_source
+from shaders.programs import (
+    GLSL_DIR, MAX_JOINTS, NON_FILE_KEYS, PROGRAMS, ShaderNotFoundError, load_program, load_source,
+)
 from tests.conftest_gl import gl_ctx  # noqa: F401 - fixture
 
 pytestmark = pytest.mark.gl
@@ -36,7 +38,7 @@ def test_defines_go_after_version_line():
 
 
 def test_every_listed_file_exists():
-    files = {f for spec in PROGRAMS.values() for key, f in spec.items() if key != "varyings"}
+    files = {f for spec in PROGRAMS.values() for key, f in spec.items() if key not in NON_FILE_KEYS}
     assert all((GLSL_DIR / f).is_file() for f in files)
     assert {p.name for p in GLSL_DIR.glob("*.*")} == files
 

@@ -7,7 +7,7 @@ import pytest
 from rigging.rig import FP_NAMES
 from rigging.skinning import skin
 from shaders.camera import OrbitCamera
-from shaders.renderer import DrawOptions, OffscreenTarget, RigRenderer, render_rig_image
+from shaders.renderer import SKIN_COLOR, DrawOptions, OffscreenTarget, RigRenderer, render_rig_image
 from tests.conftest_gl import gl_ctx, random_rig  # noqa: F401 - fixture
 
 pytestmark = pytest.mark.gl
@@ -166,3 +166,54 @@ def test_renderer_draws_into_a_detected_framebuffer(gl_ctx, renderer):  # noqa: 
     image = np.frombuffer(fbo.read(components=3), np.uint8).reshape(48, 64, 3)
     assert image[24, 32].astype(int).sum() > image[0, 0].astype(int).sum() + 100
     fbo.release()
+
+
+def _uv(rig):
+    xy = rig.vertices[:, :2]
+    return (xy - xy.min(axis=0)) / np.ptp(xy, axis=0)
+
+
+def test_texture_variant_takes_the_skin_colour_from_the_image(renderer, target):
+    rig = random_rig(28)
+    camera = OrbitCamera.framing(rig.vertices, aspect=SIZE[0] / SIZE[1])
+    renderer.upload(rig)
+    renderer.draw(target.framebuffer, camera)
+    plain = target.read_color().astype(int)
+    skin = np.round(np.array(SKIN_COLOR) * 255).astype(np.uint8)
+    renderer.upload(rig, uv=_uv(rig), texture=np.tile(skin, (8, 8, 1)))
+    renderer.draw(target.framebuffer, camera)
+    assert np.abs(target.read_color().astype(int) - plain).max() <= 2  # the same look from the image
+    renderer.upload(rig, uv=_uv(rig), texture=np.tile(np.array([40, 200, 60], np.uint8), (8, 8, 1)))
+    renderer.draw(target.framebuffer, camera)
+    green = target.read_color().astype(int)
+    inside = target.read_depth() < 1
+    assert (green[inside, 1] > plain[inside, 1]).mean() > 0.9 and (green[inside, 0] < plain[inside, 0]).mean() > 0.9
+
+
+def test_marker_dots_paint_only_near_their_fps(renderer, target):
+    rig = random_rig(29)
+    camera = OrbitCamera.framing(rig.vertices, aspect=SIZE[0] / SIZE[1])
+    renderer.upload(rig)
+    renderer.draw(target.framebuffer, camera)
+    plain = target.read_color().astype(int)
+    renderer.draw(target.framebuffer, camera, options=DrawOptions(marker_radius=0.0))
+    np.testing.assert_array_equal(target.read_color(), plain)  # radius 0 paints nothing
+    chin = rig.fp_positions[FP_NAMES.index("chin")]
+    radius = 0.08 * float(np.ptp(rig.vertices, axis=0).max())
+    for uv in (None, _uv(rig)):  # the marked variant, plain and textured
+        if uv is None:
+            renderer.upload(rig)
+        else:
+            white = np.full((4, 4, 3), 255, np.uint8)
+            renderer.upload(rig, uv=uv, texture=white)
+        renderer.draw(target.framebuffer, camera)
+        base = target.read_color().astype(int)
+        renderer.draw(target.framebuffer, camera, options=DrawOptions(marker_radius=radius, marker_fps=("chin",)))
+        marked = target.read_color().astype(int)
+        darker = (base - marked).sum(axis=2) > 30
+        assert darker.sum() > 3
+        ys, xs = np.nonzero(darker)
+        x, y = project(chin[None], camera, SIZE)[0]
+        # ink about the chin; a few silhouette pixels seen edge-on (where one pixel spans more than
+        # the dot) may take a half-tone of ink, so the test asks for nearly all, not all
+        assert (np.hypot(xs + 0.5 - x, ys + 0.5 - y) < 0.25 * SIZE[0]).mean() > 0.9

@@ -4,9 +4,6 @@
 uniform vec2 depth_range;
 
 in vec3 v_view_position;
-in vec3 v_view_normal;
-in vec2 v_uv;
-in float v_heat;
 
 out vec4 frag_color;
 

@@ -3,14 +3,14 @@
 // n_f = (p1 - p0) x (p2 - p0), whose length is twice the triangle's area.
 layout(local_size_x = 128) in;
 
-layout(std430, binding = 0) readonly buffer Positions { float positions[]; };
+layout(std430, binding = 0) readonly buffer Positions { vec4 positions[]; };  // xyz, w unused
 layout(std430, binding = 1) readonly buffer Faces { uint faces[]; };
 layout(std430, binding = 2) writeonly buffer FaceNormals { vec4 face_normals[]; };
 
 uniform uint n_faces;
 
 vec3 position(uint v) {
-    return vec3(positions[3u * v], positions[3u * v + 1u], positions[3u * v + 2u]);
+    return positions[v].xyz;
 }
 
 void main() {

@@ -1,9 +1,7 @@
 #version 430
 // Weight heatmap: the influence of one FP on each vertex (0 blue .. 1 red, a turbo-like ramp),
 // lightly shaded so the shape still reads.
-in vec3 v_view_position;
 in vec3 v_view_normal;
-in vec2 v_uv;
 in float v_heat;
 
 out vec4 frag_color;

@@ -2,26 +2,31 @@
 // Skin material: wrapped Lambert (a cheap stand-in for light bleeding under the skin), a broad
 // Blinn-Phong sheen, a cool fill light, a sky/ground ambient and a soft rim light.
 // Lights are fixed in view space so the face stays lit however the camera orbits.
-// Marker dots (n_markers > 0) are ink painted on the skin: discs of marker_radius about each
-// marker's rest position, measured on the rest surface, so they stretch, foreshorten and hide
-// with the skin; the rim is anti-aliased over one pixel.
+// Marker dots (variant USE_MARKERS, n_markers of them) are ink painted on the skin: discs of
+// marker_radius about each marker's rest position, measured on the rest surface, so they stretch,
+// foreshorten and hide with the skin; the rim is anti-aliased over one pixel.
+// The skin colour is base_color, or the albedo texture at v_uv in variant USE_TEXTURE.
+// Variants are separate programs (programs.py) rather than runtime branches: llvmpipe pays for
+// every varying in triangle setup, and for derivatives inside a branch (see the marker loop).
 #ifndef MAX_MARKERS
 #define MAX_MARKERS 32
 #endif
 uniform vec3 base_color;
-uniform bool use_texture;
-uniform sampler2D albedo;
 uniform float rim_strength;
+
+in vec3 v_view_position;
+in vec3 v_view_normal;
+#ifdef USE_TEXTURE
+uniform sampler2D albedo;
+in vec2 v_uv;
+#endif
+#ifdef USE_MARKERS
 uniform int n_markers;
 uniform vec3 marker_rest[MAX_MARKERS];
 uniform float marker_radius;
 uniform vec3 marker_color;
-
-in vec3 v_view_position;
-in vec3 v_view_normal;
-in vec2 v_uv;
-in float v_heat;
 in vec3 v_rest_position;
+#endif
 
 out vec4 frag_color;
 
@@ -42,8 +47,13 @@ void main() {
     if (!gl_FrontFacing) {
         n = -n;
     }
-    vec3 albedo_color = use_texture ? texture(albedo, v_uv).rgb : base_color;
+#ifdef USE_TEXTURE
+    vec3 albedo_color = texture(albedo, v_uv).rgb;
+#else
+    vec3 albedo_color = base_color;
+#endif
     float ink = 0.0;
+#ifdef USE_MARKERS
     // No `if (n_markers > 0)` around this loop: on llvmpipe, fwidth() inside that branch cost
     // 2.7x the frame time at 10k vertices even with no markers (bench/render_bench.py).
     for (int k = 0; k < n_markers; ++k) {
@@ -52,6 +62,7 @@ void main() {
         ink = max(ink, clamp((marker_radius - d) / pixel + 0.5, 0.0, 1.0));
     }
     albedo_color = mix(albedo_color, marker_color, ink);
+#endif
 
     float nk = dot(n, KEY_DIR);
     float wrapped = max((nk + WRAP) / (1.0 + WRAP), 0.0);

@@ -7,7 +7,7 @@ layout(local_size_x = 128) in;
 layout(std430, binding = 2) readonly buffer FaceNormals { vec4 face_normals[]; };
 layout(std430, binding = 3) readonly buffer Offsets { uint offsets[]; };
 layout(std430, binding = 4) readonly buffer FaceIds { uint face_ids[]; };
-layout(std430, binding = 5) writeonly buffer Normals { float normals[]; };
+layout(std430, binding = 5) writeonly buffer Normals { vec4 normals[]; };  // xyz, w = 0
 
 uniform uint n_vertices;
 
@@ -17,12 +17,11 @@ void main() {
         return;
     }
     vec3 n = vec3(0.0);
-    for (uint k = offsets[v]; k < offsets[v + 1u]; ++k) {
+    uint end = offsets[v + 1u];
+    for (uint k = offsets[v]; k < end; ++k) {
         n += face_normals[face_ids[k]].xyz;
     }
     float len = length(n);
     n = len > 0.0 ? n / len : vec3(0.0);
-    normals[3u * v] = n.x;
-    normals[3u * v + 1u] = n.y;
-    normals[3u * v + 2u] = n.z;
+    normals[v] = vec4(n, 0.0);
 }
