@@ -270,8 +270,8 @@ def lip_points(img: MouthImage, row: float, x: float) -> tuple[np.ndarray | None
     return out[0], out[1]
 
 
-def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
-                        ) -> tuple[np.ndarray, dict[str, bool]]:
+def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, *,
+                        info: dict | None = None) -> tuple[np.ndarray, dict[str, bool]]:
     """Move the mouth corners onto the lateral ends of the target's lip line, the lip halfway points
     with them (:data:`FOLLOW_CORNER`, :data:`LOCK_LIPS`).
 
@@ -286,6 +286,9 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     -------
     fp : (30, 3) a copy, the found FPs moved (their z from the depth image; snap them to the surface)
     found : dict FP name -> bool, whether the rule moved it
+
+    ``info`` (optional) receives ``lip_line``, the lip line found ((k, 2) x, y from left to right;
+    its ends are the corners' x), for the lip rule of :func:`rigging.weights.resolve_lip_conflicts`.
     """
     fp = np.array(fp, dtype=np.float64)
     fp0 = fp.copy()
@@ -299,6 +302,11 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     if line is None:
         return fp, found
     cols, rows, ends = line
+    if info is not None:
+        xy = np.array([img.xy(r, c) for r, c in zip(rows, cols)])
+        # the ends at their sub-pixel columns, on the end rows
+        info["lip_line"] = np.vstack([[img.xy(rows[0], ends[0])[0], xy[0, 1]], xy,
+                                      [img.xy(rows[-1], ends[1])[0], xy[-1, 1]]])
     width = (ends[1] - ends[0]) * PIXEL_IOD
     jm = int(round(img.col(mid[0])))
     if width >= CONFIDENT_WIDTH_IOD and cols[0] <= jm <= cols[-1]:
@@ -436,13 +444,13 @@ def lock_jaw(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
     return fp, True
 
 
-def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
-                  ) -> tuple[np.ndarray, dict[str, bool]]:
+def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, *,
+                  info: dict | None = None) -> tuple[np.ndarray, dict[str, bool]]:
     """All the rules of this module in turn (see :func:`lock_mouth_features`, :func:`lock_chin`).
 
     Returns (fp (30, 3) copy with the found FPs moved, not yet snapped; dict FP name -> moved).
     """
-    fp, found = lock_mouth_features(vertices, faces, fp, iod)
+    fp, found = lock_mouth_features(vertices, faces, fp, iod, info=info)
     if LOCK_CHIN:
         fp, found["chin"] = lock_chin(vertices, faces, fp, iod)
     if LOCK_JAW:

@@ -243,6 +243,11 @@ CANDIDATES = 3
 #: fits to ~0.03), the best placements at every other scale too (a face mask whose brow and eyes
 #: matched the template's nose and mouth at twice the size: 0.16 -> 0.03).
 RETRY_RESIDUAL_IOD = 0.06
+#: The turned searches (:data:`TRY_YAW_DEG`) are skipped when the target as given fits this well
+#: (ICP residual over the IOD). Measured on 96 frames (8 seeds x 6 variants, each also turned by a
+#: random 10-20 degrees): 0.03 skips them for 64 % of the targets, halves the stage's time and moves
+#: no frame by more than 1 % IOD; 0.035 moved two by 1.1 %.
+EARLY_ACCEPT_IOD = 0.03
 
 
 def _placement(template, img, pt, k, ij, shape) -> Similarity:
@@ -338,16 +343,9 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
 
     Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg``.
     """
-    # The NCC runs on the target as given and turned by +-TRY_YAW_DEG about Y: a face turned up to
-    # about 20 degrees matches one of them; the ICP then picks the best and finds the exact rotation.
-    c = vertices.mean(0)
-    cands = []
-    for yaw in ((0.0, -TRY_YAW_DEG, TRY_YAW_DEG) if with_rotation else (0.0,)):
-        a = np.radians(yaw)
-        rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-        turn = Similarity(1.0, rot, c - rot @ c)
-        loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn)
-        cands.append([(score, init.compose(turn)) for score, init in loc.candidates])
+    # The NCC runs on the target as given and, unless that already fits well
+    # (:data:`EARLY_ACCEPT_IOD`), turned by +-TRY_YAW_DEG about Y: a face turned up to about 20 degrees
+    # matches one of them; the ICP then picks the best and finds the exact rotation.
     from rigging.geometry import used_vertices, vertex_normals
 
     used = used_vertices(faces, len(vertices))
@@ -358,17 +356,36 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     pick = rng.choice(len(ref_points), size=min(600, len(ref_points)), replace=False)
     sub = ref_points[pick]
     subn = None if ref_normals is None else ref_normals[pick]
+    c = vertices.mean(0)
+
+    def placements(yaw: float) -> list:
+        a = np.radians(yaw)
+        rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        turn = Similarity(1.0, rot, c - rot @ c)
+        loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn)
+        return [(score, init.compose(turn)) for score, init in loc.candidates]
+
     best = None
-    first = [c for per_yaw in cands for c in per_yaw[:CANDIDATES]]
-    rest = [c for per_yaw in cands for c in per_yaw[CANDIDATES:]]
-    for batch in (first, rest):
-        if best is not None and best[1] <= RETRY_RESIDUAL_IOD * template.iod:
-            break
+
+    def fit(batch: list) -> None:
+        nonlocal best
         for score, init in batch:
             sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree,
                                          ref_normals=subn, target_normals=tn)
             if best is None or res < best[1]:
                 best = (sim, res, score)
+
+    cands = [placements(0.0)]
+    fit(cands[0][:CANDIDATES])
+    yaws = 1
+    if with_rotation and (EARLY_ACCEPT_IOD is None or best[1] > EARLY_ACCEPT_IOD * template.iod):
+        for yaw in (-TRY_YAW_DEG, TRY_YAW_DEG):
+            cands.append(placements(yaw))
+            fit(cands[-1][:CANDIDATES])
+        yaws = 3
+    if best[1] > RETRY_RESIDUAL_IOD * template.iod:
+        fit([c for per_yaw in cands for c in per_yaw[CANDIDATES:]])
     sim, res = refine_similarity(ref_points, pts, best[0], iterations=15, with_rotation=with_rotation, tree=tree,
                                  ref_normals=ref_normals, target_normals=tn)
-    return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation)}
+    return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation),
+                 "yaws_searched": yaws}

@@ -318,12 +318,13 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     # --- FPs -----------------------------------------------------------------------------------
     fp_w = fwd(ref.fp_positions)
     fp_snap, _, _, snap_d = tloc.query(fp_w)
+    feature_info: dict = {}
     if not paper:
         # FPs on sharp features locked onto the target's own features (rigging.features): mouth
         # corners at the ends of the lip crease (the lip halfway points follow), jaw points below them.
         from rigging.features import lock_features
 
-        fp_lock, locked = lock_features(v, fs, fp_snap, iod)
+        fp_lock, locked = lock_features(v, fs, fp_snap, iod, info=feature_info)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         if len(moved):
             before = fp_snap[moved].copy()
@@ -359,7 +360,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
 
     # --- weights -----------------------------------------------------------------------------
     joints, weights, n_lip = wmod.transfer_weights(ref.vertices, ref.faces, rc.dense, tri, point, idx, dist_iod,
-                                                   v, fs, fp_snap, iod)
+                                                   v, fs, fp_snap, iod, lip_line=feature_info.get("lip_line"))
     rigid_parts = []
     for p in np.flatnonzero(~skin_part):
         pv = np.unique(f_in[labels == p])

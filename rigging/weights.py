@@ -67,6 +67,11 @@ def keep_largest(dense: np.ndarray, k: int = MAX_INFLUENCES) -> tuple[np.ndarray
 #: mostly lower-lip weight has g_upper - g_lower > 0.03 IOD, and 139 of 150 beyond 0.1 IOD do.
 LIP_UPPER_MARGIN_IOD = 0.03
 LIP_LOWER_MARGIN_IOD = 0.1
+#: Where the geodesics do not decide, a vertex up to this far (IOD) beyond the lip line's ends takes
+#: the lip on its side of the line (the line held flat past its ends). Measured on 156 dev targets
+#: (12 seeds x 13 variants): lip bleed 315 -> 187 vertices; letting the line overrule the geodesics
+#: everywhere gave 1033 (inner lip surfaces cross the frontal line).
+LIP_LINE_PAD_IOD = 0.08
 #: The geodesic search covers the target vertices within this distance (IOD) of the lip FPs.
 LIP_REGION_IOD = 0.6
 
@@ -124,8 +129,8 @@ def _local_edge_graph(v: np.ndarray, f: np.ndarray):
 
 
 def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
-                          subset: np.ndarray, iod: float, *, rows: np.ndarray | None = None
-                          ) -> tuple[np.ndarray, int]:
+                          subset: np.ndarray, iod: float, *, rows: np.ndarray | None = None,
+                          lip_line: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Give each mouth vertex one lip (paper 6.2, by geodesic distance on the target).
 
     Every vertex of ``subset`` holding weight from a lip FP is put on the upper or the lower lip
@@ -135,6 +140,11 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
 
     ``rows`` (optional, (len(dense),)): the target vertex of each row of ``dense`` when ``dense``
     holds only some vertices' weights (default: row i is vertex i).
+
+    ``lip_line`` (optional, (k, 2) x, y from left to right, in the frame of ``vertices``, face
+    looking down +Z): the lip line found on the target (:func:`rigging.features.lock_mouth_features`).
+    Where the geodesics do not decide, a vertex between its ends (:data:`LIP_LINE_PAD_IOD`) is on
+    the lip on its side of the line instead of the side holding more weight (beyond the paper).
 
     Returns the corrected dense weights and the number of vertices changed.
     """
@@ -157,6 +167,14 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
         diff[has] = gu[p[has]] - gl[p[has]]  # inf - inf is nan: undecided
         upper = np.where(diff < LIP_UPPER_MARGIN_IOD, True, upper)
         upper = np.where(diff > LIP_LOWER_MARGIN_IOD, False, upper)
+    if lip_line is not None and len(lip_line) >= 2:
+        x, y = vertices[vertex_of[touched], 0], vertices[vertex_of[touched], 1]
+        dy = y - np.interp(x, lip_line[:, 0], lip_line[:, 1])
+        pad = LIP_LINE_PAD_IOD * iod
+        with np.errstate(invalid="ignore"):
+            undecided = ~((diff < LIP_UPPER_MARGIN_IOD) | (diff > LIP_LOWER_MARGIN_IOD))
+        by_line = undecided & (x >= lip_line[0, 0] - pad) & (x <= lip_line[-1, 0] + pad)
+        upper = np.where(by_line, dy > 0, upper)
     before = w.copy()
     wu_new = np.where(upper[:, None], w[:, _UPPER] + w[:, _LOWER], 0.0)
     wl_new = np.where(upper[:, None], 0.0, w[:, _UPPER] + w[:, _LOWER])
@@ -180,8 +198,8 @@ def blend_to_head(dense: np.ndarray, distance_iod: np.ndarray, *, start: float =
 
 def transfer_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense: np.ndarray, tri: np.ndarray,
                      point: np.ndarray, subset: np.ndarray, distance_iod: np.ndarray, vertices: np.ndarray,
-                     faces: np.ndarray, fp_positions: np.ndarray, iod: float, *, k: int = MAX_INFLUENCES
-                     ) -> tuple[np.ndarray, np.ndarray, int]:
+                     faces: np.ndarray, fp_positions: np.ndarray, iod: float, *, k: int = MAX_INFLUENCES,
+                     lip_line: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """The whole of paper 6.2 for the target's face vertices ``subset`` (k,), the rest on ``head``.
 
     IDW from the source triangles ``tri`` at ``point`` (:func:`idw_weights`), lip conflicts
@@ -199,7 +217,8 @@ def transfer_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense:
     if len(subset) == 0:
         return joints, weights, 0
     w = idw_weights(src_vertices, src_faces, src_dense, tri, point)
-    w, n_lip = resolve_lip_conflicts(w, vertices, faces, fp_positions, np.arange(len(subset)), iod, rows=subset)
+    w, n_lip = resolve_lip_conflicts(w, vertices, faces, fp_positions, np.arange(len(subset)), iod, rows=subset,
+                                     lip_line=lip_line)
     w = blend_to_head(w, np.asarray(distance_iod)[subset])
     joints[subset], weights[subset] = keep_largest(w, k)
     return joints, weights, n_lip

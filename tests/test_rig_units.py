@@ -191,6 +191,36 @@ def test_lip_conflicts_leave_each_lip_only_its_own_fps():
     assert np.allclose(out[:, 1:3], d[:, 1:3])
 
 
+def test_lip_line_decides_where_the_geodesics_cannot():
+    """Welded lips (no slit): near the lip line the geodesics to the two lips are about equal, so
+    the side holding more (here random) weight decided; the lip line found on the target decides."""
+    from rigging.rig import LOWER_LIP_FPS, UPPER_LIP_FPS, fp_index
+    from rigging.weights import LIP_LOWER_MARGIN_IOD, LIP_UPPER_MARGIN_IOD, lip_sides, resolve_lip_conflicts
+
+    v, f, fp = _mouth_grid(slit_half_width=0.0)
+    up = np.array([fp_index(n) + 1 for n in UPPER_LIP_FPS])
+    lo = np.array([fp_index(n) + 1 for n in LOWER_LIP_FPS])
+    rng = np.random.default_rng(9)
+    d = np.zeros((len(v), 31))
+    d[:, 0] = 0.2
+    d[:, up] = rng.random((len(v), 3)) * 0.3
+    d[:, lo] = rng.random((len(v), 3)) * 0.3
+    d /= d.sum(1, keepdims=True)
+    line = np.array([[-0.8, 0.0], [0.0, 0.0], [0.8, 0.0]])
+    near, gu, gl = lip_sides(v, f, fp, 1.0)
+    diff = gu - gl
+    undecided = near[(diff > LIP_UPPER_MARGIN_IOD) & (diff < LIP_LOWER_MARGIN_IOD) & (np.abs(v[near, 0]) < 0.8)]
+    assert len(undecided) > 30
+    wrong = {}
+    for name, kw in (("geodesics", {}), ("line", {"lip_line": line})):
+        out, _ = resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0, **kw)
+        o = out[undecided]
+        above = v[undecided, 1] > 0
+        wrong[name] = int(((o[:, lo].sum(1) > 0) & above).sum() + ((o[:, up].sum(1) > 0) & ~above).sum())
+    assert wrong["geodesics"] > 5, wrong  # the test can fail: without the line, sides are a coin toss
+    assert wrong["line"] == 0, wrong
+
+
 def test_transfer_weights_keeps_outside_on_head_and_subset_rows_only():
     from rigging.weights import transfer_weights
 
