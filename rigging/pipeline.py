@@ -59,7 +59,12 @@ TARGET_SAMPLES = 2500
 #: refinement put it, the refinement runs again with the locked FPs as anchors ...
 REANCHOR_IOD = 0.04
 #: ... on this schedule ((stiffness, anchor weight, rounds) as rigging.refine.NICP_SCHEDULE).
-ANCHORED_SCHEDULE = ((100.0, 0.01, 3), (30.0, 0.01, 3), (10.0, 0.01, 3), (3.0, 0.01, 3), (1.0, 0.01, 3))
+ANCHORED_SCHEDULE = ((100.0, 0.01, 2), (30.0, 0.01, 2), (10.0, 0.01, 2), (3.0, 0.01, 2), (1.0, 0.01, 2))
+
+#: The refinement's schedule ((stiffness, anchor weight, rounds)): rigging.refine.NICP_SCHEDULE's
+#: stiffnesses with two rounds each instead of three. Measured on 48 dev targets (12 seeds x 4
+#: variants): the same FP error (median 2.48 -> 2.49 %, p90 3.61 -> 3.63 %) in two thirds of the time.
+REFINE_SCHEDULE = ((100.0, 0.0, 2), (30.0, 0.0, 2), (10.0, 0.0, 2), (3.0, 0.0, 2), (1.0, 0.0, 2))
 
 #: Confidence below this adds a warning to the report.
 LOW_CONFIDENCE = 0.5
@@ -309,7 +314,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # landmark warp measured worse: 4.2 % against 2.8 % median FP error on dev faces).
         fv, ff = face_submesh(ref.vertices, ref.faces, rc.face_vertices)
         xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
-                                tar_vertex_normals=tn_v)
+                                tar_vertex_normals=tn_v, schedule=REFINE_SCHEDULE)
         fwd = MeshWarp(fv, ff, xdef, cache=True)
         inv = MeshWarp(xdef, ff, fv)
         inv.fallback = smooth_warp(xdef, fv, iod)
