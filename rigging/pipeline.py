@@ -59,7 +59,8 @@ TARGET_SAMPLES = 2500
 #: refinement put it, the refinement runs again with the locked FPs as anchors ...
 REANCHOR_IOD = 0.04
 #: ... on this schedule ((stiffness, anchor weight, rounds) as rigging.refine.NICP_SCHEDULE).
-ANCHORED_SCHEDULE = ((100.0, 0.01, 2), (30.0, 0.01, 2), (10.0, 0.01, 2), (3.0, 0.01, 2), (1.0, 0.01, 2))
+#: (three rounds per stiffness: two measured worse here, p90 FP error 3.63 -> 3.71 % on 48 dev targets).
+ANCHORED_SCHEDULE = ((100.0, 0.01, 3), (30.0, 0.01, 3), (10.0, 0.01, 3), (3.0, 0.01, 3), (1.0, 0.01, 3))
 
 #: The refinement's schedule ((stiffness, anchor weight, rounds)): rigging.refine.NICP_SCHEDULE's
 #: stiffnesses with two rounds each instead of three. Measured on 48 dev targets (12 seeds x 4
@@ -365,7 +366,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
 
     # --- weights -----------------------------------------------------------------------------
     joints, weights, n_lip = wmod.transfer_weights(ref.vertices, ref.faces, rc.dense, tri, point, idx, dist_iod,
-                                                   v, fs, fp_snap, iod, lip_line=feature_info.get("lip_line"))
+                                                   v, fs, fp_snap, iod, lip_line=feature_info.get("lip_line"),
+                                                   normals=None if paper else tn_v)
     rigid_parts = []
     for p in np.flatnonzero(~skin_part):
         pv = np.unique(f_in[labels == p])

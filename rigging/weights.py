@@ -72,6 +72,10 @@ LIP_LOWER_MARGIN_IOD = 0.1
 #: (12 seeds x 13 variants): lip bleed 315 -> 187 vertices; letting the line overrule the geodesics
 #: everywhere gave 1033 (inner lip surfaces cross the frontal line).
 LIP_LINE_PAD_IOD = 0.08
+#: ... and one whose normal's vertical component exceeds this (up: lower lip; down: upper lip) takes
+#: the lip its surface faces from. Measured on 104 other dev targets (8 seeds x 13 variants): lip
+#: bleed 331 (geodesics) -> 191 (line) -> 175 (line and normals).
+LIP_CONTACT_NY = 0.7
 #: The geodesic search covers the target vertices within this distance (IOD) of the lip FPs.
 LIP_REGION_IOD = 0.6
 
@@ -130,7 +134,8 @@ def _local_edge_graph(v: np.ndarray, f: np.ndarray):
 
 def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
                           subset: np.ndarray, iod: float, *, rows: np.ndarray | None = None,
-                          lip_line: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+                          lip_line: np.ndarray | None = None, normals: np.ndarray | None = None
+                          ) -> tuple[np.ndarray, int]:
     """Give each mouth vertex one lip (paper 6.2, by geodesic distance on the target).
 
     Every vertex of ``subset`` holding weight from a lip FP is put on the upper or the lower lip
@@ -145,6 +150,9 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
     looking down +Z): the lip line found on the target (:func:`rigging.features.lock_mouth_features`).
     Where the geodesics do not decide, a vertex between its ends (:data:`LIP_LINE_PAD_IOD`) is on
     the lip on its side of the line instead of the side holding more weight (beyond the paper).
+    With ``normals`` (the target's unit vertex normals, (n, 3)) too, such a vertex on a surface
+    facing up or down (:data:`LIP_CONTACT_NY`) is on the lower or the upper lip: inside the slit
+    the lips' contact surfaces face each other.
 
     Returns the corrected dense weights and the number of vertices changed.
     """
@@ -175,6 +183,10 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
             undecided = ~((diff < LIP_UPPER_MARGIN_IOD) | (diff > LIP_LOWER_MARGIN_IOD))
         by_line = undecided & (x >= lip_line[0, 0] - pad) & (x <= lip_line[-1, 0] + pad)
         upper = np.where(by_line, dy > 0, upper)
+        if normals is not None:
+            ny = np.asarray(normals)[vertex_of[touched], 1]
+            contact = by_line & (np.abs(ny) > LIP_CONTACT_NY)
+            upper = np.where(contact, ny < 0, upper)
     before = w.copy()
     wu_new = np.where(upper[:, None], w[:, _UPPER] + w[:, _LOWER], 0.0)
     wl_new = np.where(upper[:, None], 0.0, w[:, _UPPER] + w[:, _LOWER])
@@ -199,13 +211,16 @@ def blend_to_head(dense: np.ndarray, distance_iod: np.ndarray, *, start: float =
 def transfer_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense: np.ndarray, tri: np.ndarray,
                      point: np.ndarray, subset: np.ndarray, distance_iod: np.ndarray, vertices: np.ndarray,
                      faces: np.ndarray, fp_positions: np.ndarray, iod: float, *, k: int = MAX_INFLUENCES,
-                     lip_line: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+                     lip_line: np.ndarray | None = None, normals: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, int]:
     """The whole of paper 6.2 for the target's face vertices ``subset`` (k,), the rest on ``head``.
 
     IDW from the source triangles ``tri`` at ``point`` (:func:`idw_weights`), lip conflicts
     (:func:`resolve_lip_conflicts`), the fade into ``head`` by ``distance_iod`` (n,)
     (:func:`blend_to_head`) and the ``k`` largest influences (:func:`keep_largest`). Works on the
     subset's rows only, so the cost follows the face, not the whole mesh.
+
+    ``lip_line`` and ``normals`` (optional) go to :func:`resolve_lip_conflicts`.
 
     Returns (joints (n, k) int64, weights (n, k) float64, vertices changed by the lip rule).
     """
@@ -218,7 +233,7 @@ def transfer_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense:
         return joints, weights, 0
     w = idw_weights(src_vertices, src_faces, src_dense, tri, point)
     w, n_lip = resolve_lip_conflicts(w, vertices, faces, fp_positions, np.arange(len(subset)), iod, rows=subset,
-                                     lip_line=lip_line)
+                                     lip_line=lip_line, normals=normals)
     w = blend_to_head(w, np.asarray(distance_iod)[subset])
     joints[subset], weights[subset] = keep_largest(w, k)
     return joints, weights, n_lip

@@ -219,6 +219,10 @@ def test_lip_line_decides_where_the_geodesics_cannot():
         wrong[name] = int(((o[:, lo].sum(1) > 0) & above).sum() + ((o[:, up].sum(1) > 0) & ~above).sum())
     assert wrong["geodesics"] > 5, wrong  # the test can fail: without the line, sides are a coin toss
     assert wrong["line"] == 0, wrong
+    # Surfaces facing up are the lower lip's top, inside the slit: the normals overrule the line.
+    normals = np.tile([0.0, 0.9, 0.436], (len(v), 1))
+    out, _ = resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0, lip_line=line, normals=normals)
+    assert out[undecided][:, up].sum() == 0.0 and out[undecided][:, lo].sum() > 0.0
 
 
 def test_transfer_weights_keeps_outside_on_head_and_subset_rows_only():
