@@ -5,6 +5,9 @@ defined by a sharp feature are then found again on the target itself, as ``tools
 defined them on the reference, in a small frontal depth image of the mouth region in the reference
 frame (the face looks down +Z, +Y up):
 
+* the whole mouth: when the warp missed the lip line by more than :data:`SHIFT_MIN_IOD` (a long
+  upper lip: a whole lip height), every mouth FP moves with it; the lip line is the widest crease
+  crossing the midline within :data:`CREASE_BAND_IOD` (the nose base is a narrower one);
 * mouth corners: the lateral ends of the lip line, a crease (or an open slit) followed sideways
   from the midline until it fades (:func:`trace_lip_line`);
 * jaw points: straight below the (locked) mouth corner, the first skin facing down by more than
