@@ -80,19 +80,16 @@ def rasterize_depth(
     ok = (nc > 0) & (nr > 0) & (np.abs(area) > 1e-12) & np.isfinite(area)
     tris = np.flatnonzero(ok)
     counts = (nc * nr)[tris]
-    tu = np.column_stack([u0[tris], u1[tris], u2[tris]])  # only the triangles that cover pixels
-    tr = np.column_stack([q0[tris], q1[tris], q2[tris]])
-    tz = z[f[tris]]
-    c0, r0, nc, area = c0[tris], r0[tris], nc[tris], area[tris]
-    tris_local = np.arange(len(tris))
-    # Process triangles in chunks whose candidate-pixel total stays bounded.
+    tri = _Tris(u0[tris], u1[tris], u2[tris], q0[tris], q1[tris], q2[tris],
+                z[f[tris, 0]], z[f[tris, 1]], z[f[tris, 2]], area[tris], c0[tris], r0[tris], nc[tris], nr[tris])
+    # Process triangles in chunks whose candidate-pixel total (bounding boxes) stays bounded.
     csum = np.cumsum(counts)
     start = 0
     while start < len(tris):
         base = csum[start - 1] if start else 0
         stop = int(np.searchsorted(csum, base + _CHUNK_PIXELS, side="right"))
         stop = max(stop, start + 1)
-        _raster_chunk(tris_local[start:stop], counts[start:stop], c0, r0, nc, tu, tr, tz, area, w, depth, tri_id)
+        _raster_chunk(tri, start, stop, w, depth, tri_id)
         start = stop
     seen = tri_id >= 0
     tri_id[seen] = tris[tri_id[seen]]  # local -> mesh triangle index
@@ -100,37 +97,156 @@ def rasterize_depth(
     return depth.reshape(h, w), tri_id.reshape(h, w)
 
 
-def _raster_chunk(tris, counts, c0, r0, nc, tu, tr, tz, area, w, depth, tri_id) -> None:
-    total = int(counts.sum())
-    t = np.repeat(tris, counts)
-    # Local index of each candidate pixel inside its triangle's bounding box.
-    offs = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
-    ncol = nc[t]
-    pc = c0[t] + offs % ncol
-    pr = r0[t] + offs // ncol
-    a = area[t]
-    u0, u1, u2 = tu[t, 0], tu[t, 1], tu[t, 2]
-    q0, q1, q2 = tr[t, 0], tr[t, 1], tr[t, 2]
+#: Row spans of :func:`_raster_chunk` are widened by this many pixels on each side; a triangle uses
+#: them only when its shape keeps every pixel the inside test accepts well within that margin.
+_SPAN_MARGIN = 1e-2
+
+
+@dataclass
+class _Tris:
+    """Per-triangle columns of the triangles that cover pixel centres (image coordinates u, q)."""
+
+    u0: np.ndarray
+    u1: np.ndarray
+    u2: np.ndarray
+    q0: np.ndarray
+    q1: np.ndarray
+    q2: np.ndarray
+    z0: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray
+    area: np.ndarray
+    c0: np.ndarray
+    r0: np.ndarray
+    nc: np.ndarray
+    nr: np.ndarray
+
+
+def _row_spans(t: _Tris, s: int, e: int, rt: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First and last candidate column of each (triangle ``rt``, row ``y``) pair.
+
+    The triangle's bounding-box row, narrowed to the row's exact span widened by
+    :data:`_SPAN_MARGIN`, where the triangle is well conditioned: longest edge at most 1e3
+    pixels, every angle's sine at least 1e-2 and every edge either along the rows or at least 1e-3
+    (slope) across them. The inside test of :func:`_raster_chunk` accepts pixels at most about
+    1.5e-6 pixel outside the triangle (its 1e-9 tolerance times the height, and rounding) across
+    an edge; along a row that is at most 1.5e-6 / 1e-3 pixel past the crossing (or, near a
+    corner, 3e-4), well inside the margin. So the candidates are the pixels the test would accept
+    over the whole box, in the same order; other triangles keep their whole box. The span itself
+    needs no exact rounding (it only has to contain them)."""
+    sl = slice(s, e)
+    u = np.stack([t.u0[sl], t.u1[sl], t.u2[sl]], axis=1)
+    q = np.stack([t.q0[sl], t.q1[sl], t.q2[sl]], axis=1)
+    box_lo = t.c0[sl]
+    box_hi = box_lo + t.nc[sl] - 1
+    # Edge lengths and row extents: edge k joins corners k+1 and k+2.
+    du = np.stack([u[:, 1] - u[:, 2], u[:, 2] - u[:, 0], u[:, 0] - u[:, 1]], axis=1)
+    dq = np.stack([q[:, 1] - q[:, 2], q[:, 2] - q[:, 0], q[:, 0] - q[:, 1]], axis=1)
+    ln = np.hypot(du, dq)
+    l0, l1, l2 = ln[:, 0], ln[:, 1], ln[:, 2]
+    lmin = ln.min(1)
+    lmax = ln.max(1)
+    # Sine of the smallest angle = |area| * l_min / (l0 l1 l2).
+    good = (np.abs(t.area[sl]) * lmin >= 1e-2 * (l0 * l1 * l2)) & (lmax <= 1e3) & (lmin > 0)
+    adq = np.abs(dq)
+    good &= ((adq == 0) | (adq >= 1e-3 * ln)).all(1)
+    # Corners sorted by row: A (top), B, C (bottom); each edge as u = u_start + k (y - q_start).
+    o = np.argsort(q, axis=1, kind="stable")
+    qs = np.take_along_axis(q, o, axis=1)
+    us = np.take_along_axis(u, o, axis=1)
+    qa, qb, qc = qs[:, 0], qs[:, 1], qs[:, 2]
+    ua, ub, uc = us[:, 0], us[:, 1], us[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        kl = (uc - ua) / (qc - qa)
+        flat_top = ~(qb > qa)  # then the rows above B are the row of A and B: span A..B
+        k1 = np.where(flat_top, 0.0, (ub - ua) / (qb - qa))
+        s1 = np.where(flat_top, ub, ua)
+        k2 = (uc - ub) / (qc - qb)  # only used below B, where qc > qb
+        good &= np.isfinite(kl) & np.isfinite(k1)
+        yf = y.astype(np.float64)
+        qa_r = qa[rt]
+        ul = ua[rt] + kl[rt] * (yf - qa_r)
+        upper = yf <= qb[rt]
+        us_ = np.where(upper, s1[rt] + k1[rt] * (yf - qa_r), ub[rt] + k2[rt] * (yf - qb[rt]))
+        cl = np.ceil(np.minimum(ul, us_) - _SPAN_MARGIN)
+        ch = np.floor(np.maximum(ul, us_) + _SPAN_MARGIN)
+    lo_b = box_lo[rt]
+    hi_b = box_hi[rt]
+    g = good[rt] & np.isfinite(cl) & np.isfinite(ch)
+    cl = np.where(g, np.maximum(np.where(g, cl, 0.0), lo_b), lo_b).astype(np.int64)
+    ch = np.where(g, np.minimum(np.where(g, ch, 0.0), hi_b), hi_b).astype(np.int64)
+    return cl, ch
+
+
+def _segment_ids(cnt: np.ndarray) -> np.ndarray:
+    """``np.repeat(np.arange(len(cnt)), cnt)`` by a cumulative sum (np.repeat with counts is slow)."""
+    total = int(cnt.sum())
+    out = np.zeros(total, dtype=np.int64)
+    if total == 0:
+        return out
+    nz = np.flatnonzero(cnt)
+    starts = np.cumsum(cnt) - cnt
+    out[0] = nz[0]
+    out[starts[nz[1:]]] = np.diff(nz)
+    return np.cumsum(out, out=out)
+
+
+def _raster_chunk(t: _Tris, s: int, e: int, w: int, depth: np.ndarray, tri_id: np.ndarray) -> None:
+    """Draw triangles ``s:e`` (local indices) into ``depth``/``tri_id`` (flat): every candidate pixel
+    centre of each triangle (those of :func:`_row_spans`) through the inside test, then a Z-buffer."""
+    nr = t.nr[s:e]
+    # (triangle, row) pairs, triangle by triangle, rows top to bottom.
+    rt = _segment_ids(nr)  # chunk-local triangle of each row
+    n_rows = len(rt)
+    y = t.r0[s:e][rt] + (np.arange(n_rows) - (np.cumsum(nr) - nr)[rt])
+    cl, ch = _row_spans(t, s, e, rt, y)
+    cnt = np.maximum(ch - cl + 1, 0)
+    rid = _segment_ids(cnt)  # row of each candidate pixel
+    total = len(rid)
+    if total == 0:
+        return
+    pc = (cl - (np.cumsum(cnt) - cnt))[rid] + np.arange(total)
+    pcf = pc.astype(np.float64)
+    tg = rt + s  # local triangle index of each row
+    # Row terms taken over the row's pixels (the same values the per-pixel expressions give).
+    dq0 = (t.q0[tg] - y)[rid]
+    dq1 = (t.q1[tg] - y)[rid]
+    dq2 = (t.q2[tg] - y)[rid]
+    tp = tg[rid]
+    a = t.area[tp]
+    d0 = t.u0[tp]
+    d0 -= pcf
+    d1 = t.u1[tp]
+    d1 -= pcf
+    d2 = t.u2[tp]
+    d2 -= pcf
     # Barycentric coordinates of the pixel centre (edge functions over the signed area).
-    b0 = ((u1 - pc) * (q2 - pr) - (u2 - pc) * (q1 - pr)) / a
-    b1 = ((u2 - pc) * (q0 - pr) - (u0 - pc) * (q2 - pr)) / a
-    b2 = 1.0 - b0 - b1
+    b0 = d1 * dq2
+    b0 -= d2 * dq1
+    b0 /= a
+    b1 = d2 * dq0
+    b1 -= d0 * dq2
+    b1 /= a
+    b2 = 1.0 - b0
+    b2 -= b1
     eps = -1e-9
-    inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps)
+    inside = b0 >= eps
+    inside &= b1 >= eps
+    inside &= b2 >= eps
     if not inside.any():
         return
-    t = t[inside]
-    zz = b0[inside] * tz[t, 0] + b1[inside] * tz[t, 1] + b2[inside] * tz[t, 2]
-    pix = pr[inside] * w + pc[inside]
+    tt = tp[inside]
+    zz = b0[inside] * t.z0[tt] + b1[inside] * t.z1[tt] + b2[inside] * t.z2[tt]
+    pix = (y * w)[rid[inside]] + pc[inside]
     # Keep the largest z per pixel (ties: the last hit, i.e. the highest triangle index, wins), and
     # only where it is in front of what earlier chunks drew. Linear time: no sort.
     zmax = np.full(len(depth), -np.inf)
     np.maximum.at(zmax, pix, zz)
     front = zz == zmax[pix]
-    pix, zz, t = pix[front], zz[front], t[front]
+    pix, zz, tt = pix[front], zz[front], tt[front]
     better = zz > depth[pix]
     depth[pix[better]] = zz[better]
-    tri_id[pix[better]] = t[better]
+    tri_id[pix[better]] = tt[better]
 
 
 @dataclass

@@ -103,8 +103,12 @@ class SurfaceLocator:
         self.vtree = cKDTree(self.vertices[used])
         # vertex -> up to 8 incident faces
         vf = np.full((n, 8), -1, dtype=np.int64)
-        order = np.argsort(flat, kind="stable")
-        vs = flat[order]
+        # A stable argsort of the corners by vertex, as one sort of unique keys (vertex, position).
+        nf = len(flat)
+        key = flat * nf + np.arange(nf)
+        key.sort()
+        order = key % nf
+        vs = key // nf
         fs = order // 3
         start = np.searchsorted(vs, np.arange(n))
         rank = np.arange(len(vs)) - start[vs]
@@ -113,7 +117,12 @@ class SurfaceLocator:
         self.vf = vf
 
     def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(k, 3) points -> closest (k, 3), triangle (k,), barycentric (k, 3), distance (k,)."""
+        """(k, 3) points -> closest (k, 3), triangle (k,), barycentric (k, 3), distance (k,).
+
+        Each point's candidates (the ``k`` nearest centroids' triangles, then those around the
+        nearest vertex) are tested once each: a triangle listed again later in a point's list is
+        dropped (it would give the same distance; the first closest candidate wins, as an argmin
+        over the full list does, a NaN distance included)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(p)
         _, ci = self.ctree.query(p, k=self.k)
@@ -122,24 +131,41 @@ class SurfaceLocator:
         cand = np.hstack([ci, self.vf[self.vtree_ids[vi]]])
         cand = np.where(cand < 0, ci[:, :1], cand)
         m = cand.shape[1]
-        flat = cand.ravel()
+        # Later repeats of a triangle in a row.
+        keep = np.ones(cand.shape, dtype=bool)
+        for j in range(1, m):
+            keep[:, j] = ~(cand[:, :j] == cand[:, j:j + 1]).any(1)
+        per_row = keep.sum(1)
+        flat = cand[keep]  # row by row, in list order
+        row_end = np.cumsum(per_row)
+        row_start = row_end - per_row
         best = np.empty(n, dtype=np.int64)
         w = np.empty((3, n))
-        step = max(1, _QUERY_ROWS // m)  # points per chunk: the temporaries stay in cache
-        for s in range(0, n, step):
-            e = min(n, s + step)
-            fl = flat[s * m:e * m]
+        rows_per_chunk = max(1, _QUERY_ROWS // max(1, int(np.ceil(per_row.mean())) if n else 1))
+        for s in range(0, n, rows_per_chunk):
+            e = min(n, s + rows_per_chunk)
+            lo, hi = int(row_start[s]), int(row_end[e - 1])
+            fl = flat[lo:hi]
+            cnt = per_row[s:e]
+            owner = np.repeat(np.arange(e - s), cnt)  # chunk row of each candidate
             corners = self._corners[:, :, fl]  # (3 corners, 3 coordinates, rows)
-            pp = np.repeat(p[s:e].T, m, axis=1)
+            pp = p[s:e].T[:, owner]
             wc = _closest_barycentric(pp, corners[0], corners[1], corners[2])
             d2 = np.zeros(len(fl))
             with np.errstate(over="ignore", invalid="ignore"):  # slivers: huge weights, never the best
                 for axis in range(3):
                     x = wc[0] * corners[0, axis] + wc[1] * corners[1, axis] + wc[2] * corners[2, axis] - pp[axis]
                     d2 += x * x
-            b = np.argmin(d2.reshape(e - s, m), axis=1)
-            r = np.arange(e - s) * m + b
-            best[s:e] = s * m + r
+            # First minimum per row (np.argmin's choice: a NaN counts as the minimum).
+            key = np.where(np.isnan(d2), -1.0, d2)
+            starts = row_start[s:e] - lo
+            rmin = np.minimum.reduceat(key, starts)
+            hit = np.flatnonzero(key == rmin[owner])
+            ho = owner[hit]
+            first = np.ones(len(hit), dtype=bool)
+            first[1:] = ho[1:] != ho[:-1]
+            r = hit[first]
+            best[s:e] = lo + r
             w[:, s:e] = [wc[0][r], wc[1][r], wc[2][r]]
         rows = best
         bary = w.T.copy()

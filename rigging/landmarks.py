@@ -13,6 +13,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from rigging import descriptors
 from rigging.depth import DepthImage
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep, apply_descriptor
 from rigging.rbf import Warp, fit_robust_warp
@@ -136,7 +137,8 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
                 src_cache[key] = (simg, sseg)
         timg = tar_images.get(ikey)
         if timg is None:
-            timg = tar_images[ikey] = apply_descriptor(step, tfill, pixels_per_iod)
+            timg = tar_images[ikey] = apply_descriptor(step, tfill, pixels_per_iod,
+                                                       matrix_filter=descriptors.MATRIX_FILTER_TARGET)
         tseg = watershed_seeds(timg, tar.mask, seeds=step.seeds,
                                min_distance_px=int(step.min_separation * pixels_per_iod),
                                border_px=border_px, inner=tar_inner)

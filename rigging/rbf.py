@@ -65,6 +65,34 @@ class Similarity:
         return cls(1.0, np.eye(dim), np.zeros(dim))
 
 
+def _det_sign(m: np.ndarray) -> float:
+    """The sign of ``det(m)`` for the orthogonal factors of an SVD (det +-1): closed forms in 2 and
+    3 dimensions (np.linalg.det's overhead dominates at this size)."""
+    if m.shape == (2, 2):
+        return float(m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0])
+    if m.shape == (3, 3):
+        return float(m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+                     - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+                     + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+    return float(np.linalg.det(m))
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a small 1-D array (the same value: the middle element, or the mean of the
+    two middle ones; NaN if any is NaN), without its overhead."""
+    x = np.asarray(x, dtype=np.float64).ravel()
+    n = len(x)
+    if n == 0:
+        return float(np.median(x))
+    srt = np.sort(x)
+    if np.isnan(srt[-1]):
+        return float("nan")
+    h = n // 2
+    if n % 2:
+        return float(srt[h])
+    return float((srt[h - 1] + srt[h]) / 2.0)
+
+
 def fit_similarity(src: np.ndarray, dst: np.ndarray, *, weights: np.ndarray | None = None,
                    with_scale: bool = True) -> Similarity:
     """Least-squares similarity ``dst ~ s R src + t`` (Umeyama 1991); (n, d) arrays, n >= 1."""
@@ -82,7 +110,7 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray, *, weights: np.ndarray | No
     cov = (b * w[:, None]).T @ a
     u, sv, vt = np.linalg.svd(cov)
     sign = np.ones(d)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+    if _det_sign(u) * _det_sign(vt) < 0:
         sign[-1] = -1.0
     rot = (u * sign) @ vt
     var = (w * (a * a).sum(1)).sum()
@@ -221,7 +249,7 @@ def fit_robust_warp(src: np.ndarray, dst: np.ndarray, *, min_rbf: int = 12, smoo
     sim = fit_similarity(src, dst)
     for _ in range(3):
         res = np.linalg.norm(sim(src) - dst, axis=1)
-        med = np.median(res) + 1e-12
+        med = _median(res) + 1e-12
         inl = res <= max(reject * 1.4826 * med, 1e-9)
         if inl.sum() < 3:
             break
@@ -233,7 +261,7 @@ def fit_robust_warp(src: np.ndarray, dst: np.ndarray, *, min_rbf: int = 12, smoo
     # Leave-out-ish check: residual of each pair under a more strongly smoothed fit.
     loose = RBFWarp(ys[inl], dst[inl], kernel=kernel, smoothing=smoothing * 30.0)
     res = np.linalg.norm(loose(ys) - dst, axis=1)
-    med = np.median(res[inl]) + 1e-12
+    med = _median(res[inl]) + 1e-12
     ok = res <= max(reject * 1.4826 * med, 1e-9) * 2.0
     new_inl = inl & ok
     if new_inl.sum() >= min_rbf and new_inl.sum() < inl.sum():

@@ -50,10 +50,27 @@ def farthest_point_subset(points: np.ndarray, count: int, *, seed: int = 0) -> n
     rng = np.random.default_rng(seed)
     idx = np.empty(count, dtype=np.int64)
     idx[0] = rng.integers(n)
-    d = np.linalg.norm(points - points[idx[0]], axis=1)
+    p = np.asarray(points, dtype=np.float64)
+    cols = [np.ascontiguousarray(p[:, a]) for a in range(p.shape[1])]
+    tmp = np.empty(n)
+
+    def dist(c: np.ndarray) -> np.ndarray:
+        # np.linalg.norm(p - c, axis=1): the square root of ((x^2 + y^2) + z^2), summed in the
+        # order numpy's row sum uses for rows of fewer than 8, on contiguous columns
+        if len(cols) > 7:
+            return np.linalg.norm(p - c, axis=1)
+        out = np.subtract(cols[0], c[0])
+        np.multiply(out, out, out=out)
+        for a in range(1, len(cols)):
+            np.subtract(cols[a], c[a], out=tmp)
+            np.multiply(tmp, tmp, out=tmp)
+            out += tmp
+        return np.sqrt(out, out=out)
+
+    d = dist(p[idx[0]])
     for k in range(1, count):
         idx[k] = int(np.argmax(d))
-        d = np.minimum(d, np.linalg.norm(points - points[idx[k]], axis=1))
+        np.minimum(d, dist(p[idx[k]]), out=d)
     return idx
 
 
@@ -116,6 +133,11 @@ def nonrigid_icp(ref_pts: np.ndarray, ref_normals: np.ndarray, tar_pts: np.ndarr
 #: Stiffness multiplies the edge term relative to the data term (both per vertex).
 NICP_SCHEDULE = ((100.0, 0.0, 3), (30.0, 0.0, 3), (10.0, 0.0, 3), (3.0, 0.0, 3), (1.0, 0.0, 3))
 
+#: The last iteration of :func:`mesh_nicp` pairs with exact closest points on the target triangles
+#: (True) or, like the others, with the nearest vertex's tangent plane (False: faster; an
+#: experiment, see the measurement before changing it).
+NICP_EXACT_LAST = True
+
 
 def _edges(faces: np.ndarray) -> np.ndarray:
     return unique_edges(faces)[0]
@@ -169,9 +191,9 @@ def _boundary_triangles(faces: np.ndarray) -> np.ndarray:
 
 def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
+    # Corner 0 of every face, then corner 1, then corner 2: the sums np.add.at per corner gives.
+    idx = np.asarray(f).T.ravel()
+    n = np.column_stack([np.bincount(idx, weights=np.tile(fn[:, k], 3), minlength=len(v)) for k in range(3)])
     return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-30)
 
 
@@ -252,24 +274,40 @@ def _mesh_operators(faces: np.ndarray, n: int, bending: bool):
     return reg, vf
 
 
+def _coldot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``(u * v).sum(0)`` of (n, k) arrays. For k >= 2 numpy sums those columns row after row, and
+    ``einsum('ij,ij->j')`` gives the same sums bit for bit in a third of the time; a single
+    column is summed pairwise, which einsum does not reproduce."""
+    if u.ndim == 2 and u.shape[1] >= 2:
+        return np.einsum("ij,ij->j", u, v)
+    return (u * v).sum(0)
+
+
 def _pcg(a, b: np.ndarray, x: np.ndarray, *, tol: float = 1e-7, maxiter: int = 300) -> np.ndarray:
-    """Jacobi-preconditioned conjugate gradients on the columns of ``b`` (n, k) at once, from ``x``."""
-    dinv = 1.0 / a.diagonal()
+    """Jacobi-preconditioned conjugate gradients on the columns of ``b`` (n, k) at once, from ``x``
+    (column dot products by :func:`_coldot`; updates in place in preallocated buffers)."""
+    dinv = (1.0 / a.diagonal())[:, None]
+    x = np.array(x, dtype=np.float64, copy=True)
     r = b - a @ x
-    z = r * dinv[:, None]
+    z = r * dinv
     p = z.copy()
-    rz = (r * z).sum(0)
+    rz = _coldot(r, z)
     stop = tol * tol * max(float((b * b).sum()), 1e-300)
+    tmp = np.empty_like(r)
     for _ in range(maxiter):
-        if float((r * r).sum()) <= stop:
+        np.multiply(r, r, out=tmp)
+        if float(tmp.sum()) <= stop:
             break
         ap = a @ p
-        alpha = rz / np.maximum((p * ap).sum(0), 1e-300)
-        x = x + p * alpha
-        r = r - ap * alpha
-        z = r * dinv[:, None]
-        rz_new = (r * z).sum(0)
-        p = z + p * (rz_new / np.maximum(rz, 1e-300))
+        alpha = rz / np.maximum(_coldot(p, ap), 1e-300)
+        np.multiply(p, alpha, out=tmp)
+        x += tmp
+        np.multiply(ap, alpha, out=tmp)
+        r -= tmp
+        np.multiply(r, dinv, out=z)
+        rz_new = _coldot(r, z)
+        p *= rz_new / np.maximum(rz, 1e-300)
+        p += z
         rz = rz_new
     return x
 
@@ -344,7 +382,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         fn = np.cross(x[ref_f[:, 1]] - x[ref_f[:, 0]], x[ref_f[:, 2]] - x[ref_f[:, 0]])
         nx = vf @ fn
         nx /= np.linalg.norm(nx, axis=1, keepdims=True) + 1e-30
-        if planes is not None and it < len(steps) - 1:
+        if planes is not None and (it < len(steps) - 1 or not NICP_EXACT_LAST):
             cl, tn, d, on_b, dv = planes.query(x)
             cos = (tn * nx).sum(1)
             w = ((dv < lim) & (cos > MIN_NORMAL_COS) & ~on_b).astype(np.float64)

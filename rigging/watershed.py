@@ -46,12 +46,27 @@ def watershed_seeds(image: np.ndarray, mask: np.ndarray, *, seeds: str = "max", 
     f = image if seeds == "max" else -image
     if inner is None:
         inner = inner_mask(mask, border_px)
-    peaks = peak_local_max(f, min_distance=max(1, int(min_distance_px)), labels=mask.astype(np.int32),
-                           exclude_border=False)
+    # Both steps see only the mask's bounding box (peak_local_max crops to it itself; its threshold,
+    # the image minimum, is passed from the whole image; the watershed floods inside the mask only,
+    # in the same pixel order): the same seeds and regions, less work around the face.
+    mask = np.asarray(mask, dtype=bool)
+    rows = np.flatnonzero(mask.any(1))
+    cols = np.flatnonzero(mask.any(0))
     markers = np.zeros(image.shape, dtype=np.int32)
+    if len(rows):
+        sl = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        fc, mc = f[sl], mask[sl]
+        peaks = peak_local_max(fc, min_distance=max(1, int(min_distance_px)), labels=mc.astype(np.int32),
+                               exclude_border=False, threshold_abs=f.min())
+        peaks = peaks + np.array([rows[0], cols[0]], dtype=peaks.dtype)
+    else:
+        peaks = np.zeros((0, 2), dtype=np.int64)
     if len(peaks):
         markers[peaks[:, 0], peaks[:, 1]] = np.arange(1, len(peaks) + 1)
-    labels = watershed(-f, markers, mask=mask) if len(peaks) else markers
+        labels = np.zeros(image.shape, dtype=np.int32)
+        labels[sl] = watershed(-fc, markers[sl], mask=mc)
+    else:
+        labels = markers
     usable = inner[peaks[:, 0], peaks[:, 1]] if len(peaks) else np.zeros(0, bool)
     return Segmentation(labels=labels.astype(np.int32), seeds=peaks.astype(np.int64).reshape(-1, 2), usable=usable)
 
