@@ -13,6 +13,11 @@ import sys
 # OpenCV logs its own warnings (a camera index that does not open, ...) to stderr; easyrig reports
 # those itself in one line, so keep OpenCV to errors unless the user asks otherwise.
 os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+# One BLAS thread unless the user asks otherwise: easyrig's matrices are small, and a second BLAS
+# thread only spins (measured on 2 shared cores: rigging 12k triangles in 1.3 s instead of 1.7-1.9 s
+# wall, and less CPU). Set before numpy is imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 from app.commands import COMMANDS
 from rigging.errors import EasyrigError

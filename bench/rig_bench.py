@@ -10,6 +10,12 @@ then time per stage and peak memory at about 1k, 12k, 50k and 200k triangles.
 """
 from __future__ import annotations
 
+import os
+
+# As the command line does (app/cli.py): one BLAS thread unless asked otherwise.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import time
 import tracemalloc

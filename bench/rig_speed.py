@@ -12,8 +12,13 @@ A second table gives each stage's best-of-N CPU (process) time, which a busy mac
 """
 from __future__ import annotations
 
-import argparse
 import os
+
+# As the command line does (app/cli.py): one BLAS thread unless asked otherwise.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse
 import tempfile
 import time
 from pathlib import Path
