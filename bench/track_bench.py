@@ -13,7 +13,7 @@ the tracker was not tuned on, tracked by the default ``FaceTracker`` as ``easyri
   median over FPs and frames.
 
 Speed: one core (process pinned to one CPU, OpenCV and FFmpeg single-threaded), decoding the MP4
-and tracking, best of 3 runs; frames per second by wall clock and by the process's CPU time (the
+(to grey frames, as ``easyrig track`` opens a video for dark markers) and tracking, best of 3 runs; frames per second by wall clock and by the process's CPU time (the
 second is steadier on a shared machine). Latency: ``FaceTracker.process`` time per frame (decoded
 frame in, FP offsets out), median and 95th percentile.
 """
@@ -105,7 +105,7 @@ def speed(video: Path) -> dict:
     best_wall = best_cpu = np.inf
     latencies = None
     for _ in range(3):
-        source = FileSource(video, decode_threads=1)
+        source = FileSource(video, decode_threads=1, gray=True)  # as easyrig track opens it
         tracker = FaceTracker()
         t0, c0 = time.perf_counter(), time.process_time()
         run = track_source(source, tracker)
@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
                     render.release()
                 truth_path.write_text(json.dumps(truth))
             tracker = FaceTracker()
-            with FileSource(video) as source:
+            with FileSource(video, gray=True) as source:
                 run = track_source(source, tracker)
             m = evaluate(truth, run.results, target_iod=tracker.target_iod)
             desc = f"{kind:<4} " + ",".join(sorted(nuisances)) + "".join(f" {k}={v}" for k, v in extra.items())

@@ -25,8 +25,14 @@ def test_detects_every_dot_to_a_twentieth_of_a_pixel(neutral):
     gray, truth, _ = neutral
     det = detect_markers(gray)
     err, which = _match(det.centers, truth)
-    assert len(det) == 30 and len(set(which)) == 30
-    assert err.max() < 0.05
+    dots = err < 1.0
+    assert len(set(which[dots])) == 30 and dots.sum() == 30
+    assert err[dots].max() < 0.05
+    # a few faint elongated background blobs pass for foreshortened dots; the assignment drops them
+    assert (~dots).sum() <= 3
+    assignment = assign_markers(det.centers, DEFAULT_FP_LAYOUT)
+    assert np.all(assignment.marker_fp[~dots] == -1)
+    assert np.array_equal(assignment.marker_fp[dots], which[dots])
 
 
 def test_detection_survives_uneven_light(neutral):
@@ -87,3 +93,36 @@ def test_assignment_file_errors_name_the_file(tmp_path):
     assert load_assignment(p)["nose_tip"].tolist() == [1.0, 2.0]
     with pytest.raises(MarkerError, match="not found"):
         load_assignment(tmp_path / "missing.json")
+
+
+def _supersampled(shapes, size=(240, 320), level=200.0, ink=40.0, k=4):
+    """Image of filled shapes (callables (x, y) -> bool on pixel coordinates), anti-aliased."""
+    h, w = size
+    ys, xs = np.mgrid[0 : h * k, 0 : w * k]
+    x, y = (xs + 0.5) / k - 0.5, (ys + 0.5) / k - 0.5
+    cover = np.zeros((h * k, w * k))
+    for shape in shapes:
+        cover = np.maximum(cover, shape(x, y))
+    cover = cover.reshape(h, k, w, k).mean(axis=(1, 3))
+    return (level * (1 - cover) + ink * cover).astype(np.uint8)
+
+
+def test_foreshortened_dots_are_found_and_creases_are_not():
+    """A dot seen from the side (an ellipse a third as wide as long) is a marker; a crease is not."""
+    def disc(cx, cy, r=3.0):
+        return lambda x, y: (x - cx) ** 2 + (y - cy) ** 2 <= r * r
+
+    def ellipse(cx, cy, a, b, angle):
+        c, s = np.cos(angle), np.sin(angle)
+        return lambda x, y: (((x - cx) * c + (y - cy) * s) / a) ** 2 + ((-(x - cx) * s + (y - cy) * c) / b) ** 2 <= 1
+
+    round_dots = [(20.3, 20.6), (60.1, 22.2), (100.7, 19.4), (140.2, 21.1), (20.4, 100.8), (140.6, 99.3)]
+    side = (80.35, 60.55)
+    shapes = [disc(*c) for c in round_dots] + [ellipse(80.0, 100.0, 14.0, 1.2, 0.0)]  # and a crease: far longer
+    # seen at 70 degrees, diagonal (it fills a third of its bounding box), and fainter than the others
+    image = np.minimum(_supersampled(shapes), _supersampled([ellipse(*side, 3.3, 1.1, np.radians(45))], ink=80.0))
+    det = detect_markers(image)
+    want = np.array(round_dots + [side])
+    d = np.linalg.norm(det.centers[:, None] - want[None], axis=2)
+    assert len(det) == len(want)
+    assert d.min(axis=0).max() < 0.1

@@ -68,3 +68,22 @@ def test_array_source_skips_bad_frames():
     src = ArraySource([good, np.zeros((8, 8), np.float32), good])
     assert [f.index for f in src] == [0, 2]
     assert len(src.events) == 1
+
+
+@pytest.mark.parametrize("suffix,fourcc", [(".mp4", "mp4v"), (".avi", "MJPG")])
+def test_gray_frames_match_the_bgr_decode(tmp_path, suffix, fourcc):
+    """FileSource(gray=True) decodes to the luma plane where it can; frames match cvtColor's grey."""
+    path = tmp_path / f"v{suffix}"
+    rng = np.random.default_rng(0)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 30, (96, 64))
+    base = cv2.GaussianBlur(rng.integers(0, 256, (64, 96, 3), dtype=np.uint8), (0, 0), 3)
+    for i in range(8):
+        writer.write(np.roll(base, i, axis=1))
+    writer.release()
+    with FileSource(path) as a, FileSource(path, gray=True) as b:
+        pairs = list(zip(a, b))
+    assert len(pairs) == 8
+    for fa, fb in pairs:
+        assert fb.image.shape == (64, 96) and fb.index == fa.index
+        diff = np.abs(fb.image.astype(int) - cv2.cvtColor(fa.image, cv2.COLOR_BGR2GRAY).astype(int))
+        assert diff.mean() < 3.0

@@ -99,10 +99,20 @@ class PyramidalLK:
         )
         # the way back starts at the start point: a good track has converged there already, so one
         # level above the image is enough (a third of the cost of the full pyramid)
+        # ... and needs only that level's reach around the points: a smaller crop, fewer pixels to
+        # build the pyramid of
+        bl = min(lvl, BACK_LEVELS)
+        both = np.concatenate([pts.reshape(n, 2), fwd.reshape(n, 2)])
+        ok_pts = np.all(np.isfinite(both), axis=1)
+        br = (self.params.win_size // 2 + 1) * 2**bl
+        bx0, by0 = np.maximum(np.floor(both[ok_pts].min(0)).astype(int) - br, 0) if ok_pts.any() else (0, 0)
+        bx1, by1 = np.minimum(np.ceil(both[ok_pts].max(0)).astype(int) + br + 1, next_img.shape[::-1]) if ok_pts.any() else next_img.shape[::-1]
+        shift = np.array([bx0, by0], dtype=np.float32)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(
-            next_img, prev_img, fwd, pts.copy(), winSize=self._win, maxLevel=min(lvl, BACK_LEVELS),
-            criteria=self._criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            next_img[by0:by1, bx0:bx1], prev_img[by0:by1, bx0:bx1], fwd - shift, pts - shift, winSize=self._win,
+            maxLevel=bl, criteria=self._criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
+        back = back + shift
         fb = np.linalg.norm(back.reshape(n, 2) - pts.reshape(n, 2), axis=1).astype(np.float64) * scale
         ok = (st1.ravel() == 1) & (st2.ravel() == 1)
         fb[~ok] = np.inf

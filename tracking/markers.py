@@ -40,6 +40,18 @@ BORDER_OUTLIER = 0.25
 #: A detected blob fainter than this share of the median dot's contrast is not a marker.
 MIN_RELATIVE_CONTRAST = 0.65
 
+#: Longest a dot's image may be over its width: a disc seen 75 degrees from its normal (cos 75 =
+#: 1 / 3.9), as a jaw dot is at the side of a face turned from the camera; a crease, a lid line or
+#: the lip slit is longer.
+MAX_DOT_ELONGATION = 4.0
+
+#: A dot longer than this over its width counts as foreshortened (seen beyond about 50 degrees).
+ELONGATED = 1.5
+
+#: A detected dot's long axis at most this share over the median dot's: dots are drawn one size,
+#: and foreshortening shortens only the short axis.
+MAX_LONG_AXIS_RATIO = 1.5
+
 #: Detection binarises the top-hat at this share of its 99.7th percentile (the dots' darkness when
 #: dots cover at least 0.3 % of the image, as 20 dots of radius 3 px do at 640 x 480).
 DETECT_LEVEL = 0.5
@@ -98,7 +110,7 @@ def detect_markers(
     min_radius_px: float = 1.2,
     max_radius_px: float | None = None,
     min_contrast: float = 20.0,
-    min_fill: float = 0.55,
+    min_fill: float = 0.7,
     mask: np.ndarray | None = None,
 ) -> Detections:
     """Find round dark dots in a marker channel (see :func:`marker_channel`).
@@ -112,7 +124,8 @@ def detect_markers(
     min_contrast : float
         Least darkness below the surround, grey levels; fainter blobs are texture, not markers.
     min_fill : float
-        Least share of its bounding box a dot covers (a disc covers pi / 4); rejects lines.
+        Least share a blob covers of the ellipse with its second moments (1 for an ellipse: a disc,
+        or a disc foreshortened); rejects crescents, branching creases and joined dots.
     mask : (h, w) bool, optional
         Where to look.
     """
@@ -131,35 +144,69 @@ def detect_markers(
         binary &= np.asarray(mask, dtype=bool).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
-    bw = stats[1:, cv2.CC_STAT_WIDTH].astype(np.float64)
-    bh = stats[1:, cv2.CC_STAT_HEIGHT].astype(np.float64)
     radius = np.sqrt(area / np.pi)
-    peak = np.zeros(n)
-    np.maximum.at(peak, labels.ravel(), tophat.ravel().astype(np.float64))
-    peak = peak[1:]
-    keep = (
-        (radius >= min_radius_px)
-        & (radius <= max_radius_px)
-        & (area / (bw * bh) >= min_fill)
-        & (np.maximum(bw, bh) <= 2.0 * np.minimum(bw, bh) + 1)
-        & (peak >= min_contrast)
-    )
-    if keep.any():
-        # markers share one ink: a blob far fainter than the typical dot is texture or shadow
-        keep &= peak >= MIN_RELATIVE_CONTRAST * np.median(peak[keep])
-    ids = np.flatnonzero(keep) + 1
+    # a dot seen from the side is an ellipse: its area, not its bounding box, says how big it is
+    cand = np.flatnonzero((radius >= min_radius_px) & (radius <= max_radius_px)) + 1
+    shape = blob_shapes(tophat, labels, stats, cand)
+    peak, a, b = shape[:, 0], shape[:, 1], shape[:, 2]
+    # a foreshortened dot's narrow side blurs into the skin around it, which lowers its peak: by
+    # about the square root of its aspect once it is clearly elongated (seen beyond 50 degrees)
+    aspect = b / np.maximum(a, 1e-9)
+    expected = np.where(aspect < 1.0 / ELONGATED, np.sqrt(aspect), 1.0)
+    keep = dot_shaped(shape, min_fill=min_fill) & (peak >= min_contrast)
+    # markers share one ink and one size: a blob far fainter than the typical dot (the median of
+    # those seen face-on) is texture or shadow, and a foreshortened dot keeps its long axis (a
+    # crease or a lip slit is longer)
+    typical = keep & (expected == 1.0)
+    if not typical.any():
+        typical = keep
+    if typical.any():
+        keep &= (peak >= MIN_RELATIVE_CONTRAST * expected * np.median(peak[typical])) & (a <= MAX_LONG_AXIS_RATIO * np.median(a[typical]))
+    ids = cand[keep]
     if len(ids) == 0:
         return Detections(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
     # weighted centroid on the top-hat as a start, then the tracker's own estimator
-    ys, xs = np.nonzero(np.isin(labels, ids))
-    lab = labels[ys, xs]
-    wts = tophat[ys, xs].astype(np.float64)
-    order = np.searchsorted(ids, lab)
-    sw = np.bincount(order, wts, len(ids))
-    start = np.column_stack([np.bincount(order, wts * xs, len(ids)), np.bincount(order, wts * ys, len(ids))]) / sw[:, None]
+    start = shape[keep, 3:5]
     centers, contrast, _ = refine_markers(channel, start, radius_px=radius[ids - 1])
     ok = np.all(np.isfinite(centers), axis=1)
     return Detections(centers[ok], radius[ids - 1][ok], contrast[ok])
+
+
+def blob_shapes(tophat: np.ndarray, labels: np.ndarray, stats: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """(k, 6) per connected component ``ids`` (of ``cv2.connectedComponentsWithStats``): peak of
+    ``tophat``, semi-axes a >= b of its moment ellipse (each pixel a unit square, so a one-pixel
+    blob has a = b = 0.58), ``tophat``-weighted centre x, y (pixels of ``labels``), and ellipse
+    fill (area over pi a b: 1 for a disc, foreshortened or not). All components at once, by
+    per-label sums over the labelled pixels."""
+    ids = np.asarray(ids, dtype=np.int64)
+    if len(ids) == 0:
+        return np.zeros((0, 6))
+    ys, xs = np.nonzero(labels)
+    lab = labels[ys, xs]
+    n = int(stats.shape[0])
+    vals = tophat[ys, xs].astype(np.float64)
+    # moments about each blob's bounding-box corner, for precision
+    ox = (xs - stats[lab, 0]).astype(np.float64)
+    oy = (ys - stats[lab, 1]).astype(np.float64)
+    cnt = np.bincount(lab, minlength=n)[ids].astype(np.float64)
+    sx, sy = np.bincount(lab, ox, n)[ids], np.bincount(lab, oy, n)[ids]
+    sxx, syy, sxy = np.bincount(lab, ox * ox, n)[ids], np.bincount(lab, oy * oy, n)[ids], np.bincount(lab, ox * oy, n)[ids]
+    mx, my = sx / cnt, sy / cnt
+    cxx = sxx / cnt - mx * mx + 1.0 / 12.0
+    cyy = syy / cnt - my * my + 1.0 / 12.0
+    cxy = sxy / cnt - mx * my
+    mid, dev = 0.5 * (cxx + cyy), np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy**2)
+    a, b = 2.0 * np.sqrt(mid + dev), 2.0 * np.sqrt(np.maximum(mid - dev, 1e-12))
+    peak = np.zeros(n)
+    np.maximum.at(peak, lab, vals)
+    sw = np.maximum(np.bincount(lab, vals, n)[ids], 1e-12)
+    wx, wy = np.bincount(lab, vals * ox, n)[ids] / sw, np.bincount(lab, vals * oy, n)[ids] / sw
+    return np.column_stack([peak[ids], a, b, stats[ids, 0] + wx, stats[ids, 1] + wy, cnt / (np.pi * a * b)])
+
+
+def dot_shaped(shape: np.ndarray, *, min_fill: float = 0.7) -> np.ndarray:
+    """(k,) bool: rows of :func:`blob_shapes` that look like a marker dot, seen face-on or foreshortened."""
+    return (shape[:, 5] >= min_fill) & (shape[:, 1] <= MAX_DOT_ELONGATION * shape[:, 2])
 
 
 def _window(radius_px: float) -> int:
@@ -184,6 +231,36 @@ def _window_geometry(half: int) -> tuple[np.ndarray, np.ndarray, int, np.ndarray
     nd = int(disc.sum())
     design = np.column_stack([np.ones(border.sum()), dx[border], dy[border]]).astype(np.float32)
     return ox, oy, nd, design, (design[:, :, None] * design[:, None, :]).reshape(-1, 9)
+
+
+@functools.lru_cache(maxsize=16)
+def _window_offsets(half: int, width: int) -> np.ndarray:
+    """Flat-index offsets of the refinement window's pixels (disc, then border) in an image ``width`` wide."""
+    ox, oy = _window_geometry(half)[:2]
+    return oy.astype(np.int64) * width + ox.astype(np.int64)
+
+
+@functools.lru_cache(maxsize=16)
+def _disc_basis(half: int) -> tuple[np.ndarray, np.ndarray]:
+    """(nd, 2) offsets of the window's disc pixels and the (3, nd) plane basis (1, dx, dy) over them."""
+    ox, oy, nd = _window_geometry(half)[:3]
+    offs = np.column_stack([ox[:nd], oy[:nd]]).astype(np.float32)
+    return offs, np.vstack([np.ones(nd, np.float32), offs.T])
+
+
+def _solve_sym3(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """(m, 3) solutions of m symmetric 3 x 3 systems (normal (m, 9) row-major, rhs (m, 3)) by cofactors."""
+    a, b, c, d, e, f = (normal[:, i].astype(np.float64) for i in (0, 1, 2, 4, 5, 8))
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A + b * B + c * C
+    r = rhs.astype(np.float64)
+    inv = 1.0 / np.where(det != 0, det, np.inf)
+    return np.column_stack([
+        (A * r[:, 0] + B * r[:, 1] + C * r[:, 2]) * inv,
+        (B * r[:, 0] + D * r[:, 1] + E * r[:, 2]) * inv,
+        (C * r[:, 0] + E * r[:, 1] + F * r[:, 2]) * inv,
+    ]).astype(np.float32)
 
 
 def refine_markers(
@@ -231,46 +308,49 @@ def refine_markers(
     nb = len(design)
     h, w = channel.shape
     flat_img = channel.reshape(-1)
-    lin = oy.astype(np.int64) * w + ox.astype(np.int64)
-    dxd, dyd = ox[:nd], oy[:nd]
+    lin = _window_offsets(half, w)
+    offs, basis = _disc_basis(half)
     centers = np.full((n, 2), np.nan)
     contrast = np.zeros(n)
     area = np.zeros(n)
     ci = np.round(np.where(np.isfinite(pts), pts, -1e9)).astype(np.int64)
     todo = np.flatnonzero((ci[:, 0] - half >= 0) & (ci[:, 1] - half >= 0) & (ci[:, 0] + half < w) & (ci[:, 1] + half < h))
-    for _ in range(iterations):
+    near = None if others is None else np.asarray(others, dtype=np.float64)
+    for it in range(iterations):
         if len(todo) == 0:
             break
-        vals = flat_img[(ci[todo, 1] * w + ci[todo, 0])[:, None] + lin[None]].astype(np.float32)
+        c = ci[todo]
+        vals = flat_img[(c[:, 1] * w + c[:, 0])[:, None] + lin].astype(np.float32)
         bvals = vals[:, nd:]
         med = np.partition(bvals, nb // 2, axis=1)[:, nb // 2 : nb // 2 + 1]
         bw = (bvals >= med - BORDER_OUTLIER * (med - vals.min(axis=1, keepdims=True))).astype(np.float32)
         # weighted least squares by einsum, not @: tiny products through a multi-threaded BLAS
-        # cost milliseconds on a busy machine
-        normal = np.einsum("mb,bk->mk", bw, outer).reshape(-1, 3, 3)
-        coef = np.linalg.solve(normal, np.einsum("mb,bi->mi", bw * bvals, design)[..., None])[..., 0]
+        # cost milliseconds on a busy machine; the 3 x 3 normal equations solved in closed form
+        coef = _solve_sym3(np.einsum("mb,bk->mk", bw, outer), np.einsum("mb,bi->mi", bw * bvals, design))
+        dxd, dyd = basis[1], basis[2]
         dark = coef[:, :1] + coef[:, 1:2] * dxd + coef[:, 2:3] * dyd - vals[:, :nd]
-        if others is not None:
-            rel = np.asarray(others, dtype=np.float32)[todo] - ci[todo, None, :].astype(np.float32)  # (m, k, 2)
+        if near is not None:
+            rel = (near[todo] - c[:, None, :]).astype(np.float32)  # (m, k, 2)
             half_sq = 0.5 * (rel**2).sum(-1)
             for j in range(rel.shape[1]):
                 # pixel p is nearer to other o than to the centre when p . o > |o|^2 / 2
-                theirs = dxd * rel[:, j, :1] + dyd * rel[:, j, 1:] > half_sq[:, j : j + 1]
-                dark[theirs] = 0.0
+                dark[dxd * rel[:, j, :1] + dyd * rel[:, j, 1:] > half_sq[:, j : j + 1]] = 0.0
         peak = dark.max(axis=1)
         wts = np.maximum(dark - CENTROID_THRESHOLD * peak[:, None], 0.0)
         sw = wts.sum(axis=1)
         good = (peak > 0) & (sw > 0)
-        sw[~good] = 1.0
-        cx = ci[todo, 0] + np.einsum("mp,p->m", wts, dxd).astype(np.float64) / sw
-        cy = ci[todo, 1] + np.einsum("mp,p->m", wts, dyd).astype(np.float64) / sw
-        centers[todo, 0] = np.where(good, cx, np.nan)
-        centers[todo, 1] = np.where(good, cy, np.nan)
+        # row by row (einsum), not a matrix product, whose sums depend on the batch: a dot's
+        # centre must depend on its window alone
+        sw = np.where(good, sw, 1.0)
+        cxy = c + np.column_stack([np.einsum("mp,p->m", wts, dxd), np.einsum("mp,p->m", wts, dyd)]).astype(np.float64) / sw[:, None]
+        centers[todo] = np.where(good[:, None], cxy, np.nan)
         contrast[todo] = np.where(good, peak, 0.0)
         area[todo] = np.where(good, np.count_nonzero(wts, axis=1), 0.0)
-        new_ci = np.round(np.where(good[:, None], np.column_stack([cx, cy]), ci[todo])).astype(np.int64)
+        if it == iterations - 1:
+            break
+        new_ci = np.round(np.where(good[:, None], cxy, c)).astype(np.int64)
         inside = (new_ci[:, 0] - half >= 0) & (new_ci[:, 1] - half >= 0) & (new_ci[:, 0] + half < w) & (new_ci[:, 1] + half < h)
-        moved = good & inside & np.any(new_ci != ci[todo], axis=1)
+        moved = good & inside & np.any(new_ci != c, axis=1)
         ci[todo] = new_ci
         todo = todo[moved]
     return centers, contrast, area
@@ -296,12 +376,15 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray) -> Similarity2D:
         raise ValueError(f"fit_similarity expects two (n, 2) arrays with n >= 2; got {src.shape} and {dst.shape}")
     ms, md = src.mean(0), dst.mean(0)
     a, b = src - ms, dst - md
-    var = (a**2).sum() / len(a)
-    cov = b.T @ a / len(a)
-    u, s, vt = np.linalg.svd(cov)
-    d = np.diag([1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])
-    rot = u @ d @ vt
-    scale = float(np.trace(np.diag(s) @ d) / var) if var > 0 else 1.0
+    # in 2D Umeyama's rotation is the angle of sum(conj(a) b) in complex numbers, its scale the
+    # modulus over sum |a|^2 (closed form: no SVD)
+    dot = float((a * b).sum())
+    cross = float((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum())
+    var = float((a**2).sum())
+    theta = np.arctan2(cross, dot)
+    c, s_ = np.cos(theta), np.sin(theta)
+    rot = np.array([[c, -s_], [s_, c]])
+    scale = float(np.hypot(dot, cross) / var) if var > 0 else 1.0
     return Similarity2D(scale, rot, md - scale * rot @ ms)
 
 
@@ -389,7 +472,7 @@ def assign_markers(
                 if inl.sum() < 3:
                     break
                 new = fit_similarity(layout[cols[inl]], pts[rows[inl]])
-                if np.allclose(new.translation, sim.translation) and np.isclose(new.scale, sim.scale):
+                if np.all(np.abs(new.translation - sim.translation) <= 1e-8 + 1e-5 * np.abs(sim.translation)) and abs(new.scale - sim.scale) <= 1e-8 + 1e-5 * abs(sim.scale):
                     sim = new
                     break
                 sim = new

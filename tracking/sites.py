@@ -95,3 +95,22 @@ def site_positions(rig: Rig, dot_radius_iod: float = DOT_RADIUS_IOD) -> np.ndarr
     """(30, 3) rest positions of the marker sites (rig units)."""
     tris, bary = marker_sites(rig, dot_radius_iod * rig.iod)
     return np.einsum("fc,fcd->fd", bary, rig.vertices[rig.faces[tris]])
+
+
+def site_normals(rig: Rig, sites: np.ndarray, dot_radius_iod: float = DOT_RADIUS_IOD) -> np.ndarray:
+    """(30, 3) unit mean normal of the rest skin under each marker's dot (faces whose centroid lies
+    within twice the dot radius of its site ``sites`` (30, 3)): the way the dot as a whole faces."""
+    v, f = rig.vertices, rig.faces
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area_normals = np.cross(p1 - p0, p2 - p0)
+    centroids = (p0 + p1 + p2) / 3.0
+    reach = 2.0 * dot_radius_iod * rig.iod
+    normals = np.zeros((len(sites), 3))
+    for k, site in enumerate(np.asarray(sites, dtype=np.float64)):
+        d2 = np.sum((centroids - site) ** 2, axis=1)
+        near = d2 <= reach**2
+        if not near.any():
+            near = d2 <= d2.min()
+        normals[k] = area_normals[near].sum(axis=0)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.where(length > 0, normals / np.maximum(length, 1e-300), np.array([0.0, 0.0, 1.0]))

@@ -46,7 +46,7 @@ class Frame:
     t : float
         Timestamp in seconds: ``index / fps`` for files and folders, time since opening for cameras.
     image : (h, w, 3) uint8
-        BGR pixels.
+        BGR pixels; (h, w) grey from a source opened for grey frames (``FileSource(gray=True)``).
     """
 
     index: int
@@ -102,7 +102,7 @@ class FileSource(VideoSource):
     decodable frame. Corrupt frames later on are skipped and reported.
     """
 
-    def __init__(self, path: str | Path, *, decode_threads: int | None = None) -> None:
+    def __init__(self, path: str | Path, *, decode_threads: int | None = None, gray: bool = False) -> None:
         super().__init__()
         self.path = Path(path)
         self.name = str(self.path)
@@ -123,6 +123,8 @@ class FileSource(VideoSource):
         self.size = (int(self._cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(self._cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
         self._index = 0
         self._decoded = 0
+        self._luma: np.ndarray | None = None
+        self._raw = False
         self._first: Frame | None = self._read_next()
         if self._first is None:
             self.close()
@@ -130,17 +132,22 @@ class FileSource(VideoSource):
                 f"{self.path}: no frame could be decoded (corrupt or empty video); re-record or re-encode it"
             )
         self.size = (self._first.image.shape[1], self._first.image.shape[0])
+        if gray:
+            self._use_luma(params)
 
     def _read_next(self) -> Frame | None:
         bad = 0
         while True:
-            ok, image = self._cap.read()
+            ok, image = _read_quietly(self._cap) if self._raw else self._cap.read()
             index = self._index
             self._index += 1
             if ok and image is not None and image.size:
                 if bad:
                     self._report(f"{self.path}: skipped {bad} undecodable frame(s) before frame {index}")
                 self._decoded += 1
+                if self._luma is not None:
+                    image = cv2.LUT(image, self._luma) if image.ndim == 2 else cv2.cvtColor(_as_bgr(image), cv2.COLOR_BGR2GRAY)
+                    return Frame(index, index / self.fps, image)
                 return Frame(index, index / self.fps, _as_bgr(image))
             bad += 1
             more = self.frame_count is not None and self._index < self.frame_count
@@ -164,6 +171,61 @@ class FileSource(VideoSource):
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+
+    def _use_luma(self, params: list[int]) -> None:
+        """Switch to grey frames (``gray=True``). A planar YUV video decodes straight to its luma
+        plane (no colour conversion: a third of the decoding time at 640 x 480), mapped to the
+        0-255 grey of ``cv2.COLOR_BGR2GRAY`` (limited-range luma stretched); the first frame,
+        decoded both ways, checks the plane and picks the range. Any other video, or a plane that
+        does not match, keeps decoding to BGR and converts each frame."""
+        first = self._first
+        gray = cv2.cvtColor(first.image, cv2.COLOR_BGR2GRAY)
+        self._first = Frame(first.index, first.t, gray)
+        self._luma = _IDENTITY_LUT  # from here on every frame is grey
+        fourcc = (int(self._cap.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT)) & 0xFFFFFFFF).to_bytes(4, "little")
+        if fourcc not in PLANAR_YUV_FOURCCS or first.index != 0:
+            return
+        raw = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG, params)
+        ok = raw.isOpened() and raw.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+        plane = _read_quietly(raw)[1] if ok else None
+        if plane is None or plane.shape != gray.shape or plane.dtype != np.uint8:
+            raw.release()
+            return
+        best = min((float(np.abs(cv2.LUT(plane, lut).astype(np.int16) - gray).mean()), i) for i, lut in enumerate(_LUMA_LUTS))
+        if best[0] > MAX_LUMA_MISMATCH:
+            raw.release()
+            return
+        # decode the rest from the raw capture, one frame in like the BGR one
+        self._cap.release()
+        self._cap = raw
+        self._raw = True
+        self._luma = _LUMA_LUTS[best[1]]
+
+
+def _read_quietly(cap: cv2.VideoCapture) -> tuple[bool, np.ndarray | None]:
+    """``cap.read()`` without OpenCV's warning that it hands out a YUV frame's first plane (meant)."""
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        return cap.read()
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+
+
+#: Pixel formats (FFmpeg's codec tags) whose first plane OpenCV hands out as the luma image when
+#: asked for no colour conversion: I420 (yuv420p), yuvj420p, 4:2:2 and 4:4:4 planar, grey.
+PLANAR_YUV_FOURCCS = frozenset({b"I420", b"IYUV", b"J420", b"Y42B", b"J422", b"444P", b"J444", b"Y800", b"GREY"})
+
+#: Largest mean difference, grey levels, between the mapped luma plane and the BGR decode's grey
+#: on the first frame (they differ by rounding and the chroma's share of grey: about 1.5).
+MAX_LUMA_MISMATCH = 3.0
+
+_IDENTITY_LUT = np.arange(256, dtype=np.uint8)
+# full-range luma as it is; limited range (16-235) stretched to 0-255
+_LUMA_LUTS = (
+    _IDENTITY_LUT,
+    np.clip(np.round((np.arange(256) - 16.0) * 255.0 / 219.0), 0, 255).astype(np.uint8),
+)
 
 
 class ImageFolderSource(VideoSource):
@@ -339,14 +401,15 @@ def list_cameras(*, max_index: int = 8) -> list[CameraInfo]:
     return found
 
 
-def open_source(spec: str | Path | int, *, fps: float | None = None) -> VideoSource:
+def open_source(spec: str | Path | int, *, fps: float | None = None, gray: bool = False) -> VideoSource:
     """A camera for an int, an image folder for a directory, a video file otherwise.
 
     ``fps`` sets the rate of an image folder (ignored for files and cameras, which know theirs).
+    ``gray``: a video file gives (h, w) grey frames, decoded faster (:class:`FileSource`).
     """
     if isinstance(spec, int):
         return CameraSource(spec)
     path = Path(spec)
     if path.is_dir():
         return ImageFolderSource(path, fps=fps or DEFAULT_FPS)
-    return FileSource(path)
+    return FileSource(path, gray=gray)

@@ -12,11 +12,21 @@
    marker sites (:mod:`tracking.sites`); a stable marker the pose fitted without it puts far
    from where it is tracked has drifted off its dot and is flagged lost;
 4. lost markers are searched for near where the head pose and their last expression put them;
+   a marker whose skin the head pose turns more than 75 degrees from the camera is lost until it
+   turns back (a dot seen that edge-on slides onto the face's silhouette);
 5. displacements, head removed, in IODs, become FP offsets on the target (:mod:`tracking.retarget`),
-   smoothed by a One Euro filter (:mod:`tracking.filters`).
+   smoothed by a One Euro filter (:mod:`tracking.filters`);
+6. reported marker positions are the dots' centres, not their images' centroids: a dot on curved
+   skin is seen off-centre (:mod:`tracking.eccentricity`, predicted from the target's skin and the
+   head pose, as far as the neutral dots' shapes bear the target's skin out).
+
+Steps 4 (facing) and 6, and the expected foreshortening of each dot's size, use the target's mesh
+(skin normals at the marker sites); a target without one (or a face whose neutral dots are round
+where the target's skin would foreshorten them) is tracked without them.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -25,6 +35,7 @@ import numpy as np
 
 from rigging.reference import load_reference
 from rigging.rig import FP_NAMES, fp_index
+from tracking.eccentricity import DotEccentricity, dot_covariances, dot_samples, pack_dots
 from tracking.filters import OneEuroFilter, OneEuroParams
 from tracking.headpose import (
     CAMERA_DISTANCE_IOD,
@@ -43,33 +54,58 @@ from tracking.markers import (
     Detections,
     assign_markers,
     assignment_from_positions,
+    blob_shapes,
     detect_markers,
+    dot_shaped,
     frontal_layout,
     marker_channel,
     refine_markers,
 )
 from tracking.retarget import Retargeter
-from tracking.sites import site_positions
+from tracking.sites import site_normals, site_positions
 
 #: Gauss-Newton steps of the head pose per frame, from the previous frame's pose: the error falls
-#: quadratically, under 1e-9 IOD after three.
-POSE_ITERATIONS = 3
+#: quadratically, under 1e-6 IOD (1e-4 px) after two for a head turning 4 degrees in a frame.
+POSE_ITERATIONS = 2
 
-#: Shape of a blob the lost-marker search takes for a dot: bounding box at most this elongated
-#: (a dot seen at 60 degrees is twice as long as wide) and at least this full (a disc fills 0.79).
-SEARCH_MAX_ELONGATION = 2.5
+#: Shape of a blob the lost-marker search takes for a dot (:func:`tracking.markers.dot_shaped`):
+#: at least this share of its moment ellipse filled (1 for a disc, foreshortened or not).
 
 #: Binarisation levels of the lost-marker search, shares of the least contrast a tracked dot keeps
 #: (``min_contrast_ratio`` of its neutral one), tried in turn: the lowest catches a faint, blurred
 #: dot; the higher ones cut a dot apart from a fainter crease or lip slit it touches.
 SEARCH_LEVELS = (0.5, 1.0, 1.5)
-SEARCH_MIN_FILL = 0.45
+SEARCH_MIN_FILL = 0.6
+
+#: Centroid passes on a found-again dot, from its blob's centre (within a pixel): the tracking
+#: frames after it take one each and reach the same fixed point.
+SEARCH_REFINE_ITERATIONS = 1
+
+#: A marker whose skin turns farther than this from the view ray (head pose and the target's
+#: skin normal at its site) is lost: seen at 75 degrees a dot is a quarter as wide as long, the
+#: most :data:`tracking.markers.MAX_DOT_ELONGATION` detects.
+MAX_VIEW_ANGLE_DEG = 75.0
+MIN_FACING_COS = math.cos(math.radians(MAX_VIEW_ANGLE_DEG))
+
+#: A tracked dot darker than this share of its neutral contrast (times the frame's light, the
+#: median share of all dots) has merged with a shadow, a crease or the face's silhouette: lost.
+MAX_CONTRAST_RATIO = 1.6
+
+#: Agreement of the neutral dots' shapes with the target's skin (:meth:`DotEccentricity.agreement`)
+#: below which the tracker ignores the target's skin (no eccentricity correction, no expected
+#: foreshortening, no dots lost for facing away), and from which it trusts it in full.
+SKIN_AGREEMENT = (0.25, 0.5)
 
 #: Largest distance, in dot radii, between a neutral marker's detection and its refined centre.
 NEUTRAL_MAX_DRIFT_RADII = 1.0
 
 #: A stable marker this far (IODs) from where the head pose fitted without it puts it is lost.
 MAX_POSE_RESIDUAL_IOD = 0.02
+
+#: The found stable markers fix the head pose well enough to search a lost one within
+#: :data:`MAX_POSE_RESIDUAL_IOD` only when their spread across their main line is at least this
+#: share of their spread along it (the four eye corners alone are nearly on a line: about 0.1).
+MIN_POSE_SPREAD = 0.25
 
 #: Weight of an unstable marker in the head-pose fit when fewer than 4 stable ones are seen: enough
 #: to fix the pose, small enough that expression bends it little.
@@ -102,7 +138,8 @@ class TrackerConfig:
     min_contrast_ratio : float
         A tracked dot fainter than this share of its neutral contrast is lost (an occluder on it).
     area_ratio : (float, float)
-        Allowed size of a tracked dot relative to its neutral size.
+        Allowed size of a tracked dot relative to its neutral size (times its foreshortening since
+        the neutral, where the target has a mesh).
     max_snap_px : float
         Largest correction of the LK position by the dot's centroid; more means LK slid off the dot.
     search_radius_iod : float
@@ -113,6 +150,10 @@ class TrackerConfig:
     camera_distance_iod : float
         Camera distance from the face in IODs, for perspective in head-pose removal (``math.inf``:
         orthographic).
+    eccentricity : bool
+        Report each marker at its dot's centre, not its image's centroid: the centroid of a dot on
+        curved skin lies off the image of its centre (:mod:`tracking.eccentricity`, predicted from
+        the target's skin and the head pose, as far as the neutral dots' shapes bear it out).
     """
 
     lk: LKParams = LKParams()
@@ -125,11 +166,12 @@ class TrackerConfig:
     smoothing: OneEuroParams | None = OneEuroParams(min_cutoff=1.0, beta=50.0, d_cutoff=1.0)
     unmarked: str = "rbf"
     min_contrast_ratio: float = 0.45
-    area_ratio: tuple[float, float] = (0.35, 2.5)
+    area_ratio: tuple[float, float] = (0.35, 2.0)
     max_snap_px: float = 2.0
     search_radius_iod: float = 0.15
     max_jump_iod: float = 0.08
     camera_distance_iod: float = CAMERA_DISTANCE_IOD
+    eccentricity: bool = True
 
 
 @dataclass
@@ -190,6 +232,8 @@ class _Performer:
     retargeter: Retargeter
     neighbours: np.ndarray  # (m, m) Gaussian weights between neutral markers, zero diagonal
     nearest: np.ndarray  # (m, k) indices of each marker's nearest other markers on the neutral
+    normal: np.ndarray | None = None  # (m, 3) face-frame normal of the skin under each dot
+    cos0: np.ndarray | None = None  # (m,) cosine between that normal and the view ray at the neutral
 
 
 class FaceTracker:
@@ -206,13 +250,17 @@ class FaceTracker:
     def __init__(self, target: Target | None = None, *, config: TrackerConfig = TrackerConfig()) -> None:
         self.target = target if target is not None else load_reference()
         self.target_fps, self.target_iod = validate_target(self.target)
-        self.target_sites = _marker_sites(self.target, self.target_fps)
+        self.target_sites, self.target_normals = _marker_sites(self.target, self.target_fps)
+        self._dot_samples = None if self.target_normals is None else _target_dot_samples(self.target, self.target_sites, self.target_iod)
         self.config = config
         self._lk = PyramidalLK(config.lk)
         self._performer: _Performer | None = None
         self._want_neutral = True
         self.assignment: Assignment | None = None
         self.last_detections: Detections | None = None
+        self._eccentricity: DotEccentricity | None = None
+        self._eccentricity_gain = 0.0
+        self._skin_agreement = 0.0
 
     # -- public API --------------------------------------------------------------------------
     def capture_neutral(self) -> None:
@@ -284,11 +332,37 @@ class FaceTracker:
         self._found = np.ones(m, bool)
         self._disp = np.zeros((m, 2))
         self._pose = HeadPose()
+        self._foreshortening = np.ones(m)
+        if self._performer.normal is not None:
+            self._performer.cos0 = np.maximum(self._view_cos(self._pose), MIN_FACING_COS)
         self._prev_lk = self._lk.prepare(gray)
+        self._setup_eccentricity(channel)
         smooth = cfg.smoothing
         self._offset_filter = OneEuroFilter(smooth) if smooth else None
         self._pose_filter = OneEuroFilter(smooth) if smooth else None
         return self._result(t, "neutral", np.zeros((len(FP_NAMES), 3)), self._pose)
+
+    def _setup_eccentricity(self, channel: np.ndarray) -> None:
+        """How far the neutral dots' shapes bear out the target's skin (``_skin_agreement``, 0 to 1:
+        their foreshortening as the target's skin predicts it), and with it the dots' predicted
+        centroid offsets (:mod:`tracking.eccentricity`); nothing without a target mesh."""
+        self._eccentricity, self._eccentricity_gain, self._skin_agreement = None, 0.0, 0.0
+        perf, samples = self._performer, self._dot_samples
+        if perf.normal is None or samples is None:
+            return
+        radius_iod = float(np.median(perf.radius)) / perf.iod_px  # the performer's dots, as measured
+        offsets, weights, normals = pack_dots([samples[i] for i in perf.marker_fp], min(radius_iod, SAMPLE_RADIUS_IOD) * self.target_iod)
+        ecc = DotEccentricity(
+            offsets, weights, normals, perf.model, unit=1.0 / self.target_iod, distance=self.config.camera_distance_iod,
+            offset=perf.offset, iod_px=perf.iod_px,
+        )
+        # the measured shapes carry the blur and the pixels, which round every dot: a face like the
+        # target's shows about 0.7 of the predicted elongation, a flat or unlike one none
+        agreement = ecc.agreement(dot_covariances(channel, self._pos, perf.radius))
+        lo, hi = SKIN_AGREEMENT
+        self._skin_agreement = float(np.clip((agreement - lo) / (hi - lo), 0.0, 1.0))
+        if self.config.eccentricity and self._skin_agreement > 0:
+            self._eccentricity, self._eccentricity_gain = ecc, self._skin_agreement
 
     def _performer_from(self, marker_fp, pts, radius, contrast, area, assignment: Assignment, nearest) -> _Performer:
         names = list(FP_NAMES)
@@ -314,6 +388,7 @@ class FaceTracker:
         return _Performer(
             marker_fp, radius, contrast, np.maximum(area, 1.0), origin, iod_px, face, model, offset, project(model, distance, offset), stable, pivot,
             _min_gap(pts) if len(pts) > 1 else iod_px, retargeter, _neighbour_weights(face), nearest,
+            None if self.target_normals is None else self.target_normals[marker_fp],
         )
 
     # -- tracking ------------------------------------------------------------------------------
@@ -334,14 +409,20 @@ class FaceTracker:
                 channel, moved, radius_px=perf.radius[idx], others=est[perf.nearest[idx]], iterations=1
             )
             snap = np.linalg.norm(refined - moved, axis=1)
+            # the light on the face: the dots' median darkness against their neutral one
+            lit = ok & (contrast > 0)
+            self._light = float(np.median(contrast[lit] / perf.contrast[idx[lit]])) if lit.sum() >= 3 else 1.0
             good = ok & self._dot_ok(idx, contrast, area) & (snap <= cfg.max_snap_px)
             good &= self._coherent(refined - pos[idx], good)
             pos[idx[good]] = refined[good]
             new_found[idx[good]] = True
         pose = self._fit_pose(pos, new_found)
         pose = self._drop_off_pose(pos, new_found, pose)
+        seen = self._facing(pose)
+        if not seen.all():
+            new_found &= seen
         disp = self._displacements(pose, pos, new_found)
-        lost = np.flatnonzero(~new_found)
+        lost = np.flatnonzero(~new_found & seen)
         if len(lost):
             self._search(channel, pos, new_found, lost, pose, disp)
             if np.any(new_found[lost]):
@@ -354,6 +435,31 @@ class FaceTracker:
             disp = self._offset_filter(disp, t)
             pose = _smooth_pose(self._pose_filter, pose, t)
         return self._result(t, "tracking", perf.retargeter(disp), pose)
+
+    def _facing(self, pose: HeadPose) -> np.ndarray:
+        """(m,) bool: markers whose skin the head pose leaves within :data:`MAX_VIEW_ANGLE_DEG` of
+        the view ray. A dot turned farther is too thin to centre on (the tracker would slide onto
+        the face's silhouette behind it): it is lost, and not searched for, until it turns back.
+        Only where the neutral dots' shapes bear out the target's skin (``_skin_agreement``); that
+        also sets each dot's expected size (``_foreshortening``)."""
+        perf = self._performer
+        if perf.normal is None or self._skin_agreement <= 0:
+            return np.ones(len(perf.marker_fp), bool)
+        cos = self._view_cos(pose)
+        # a dot's image shrinks across as it turns away: its expected size against the neutral
+        g = self._skin_agreement
+        self._foreshortening = 1.0 + g * (np.clip(cos / perf.cos0, 0.25, 1.5) - 1.0)
+        return (cos >= MIN_FACING_COS) | (g < 1.0)
+
+    def _view_cos(self, pose: HeadPose) -> np.ndarray:
+        """(m,) cosine between each marker's skin normal, turned by ``pose``, and its view ray."""
+        perf = self._performer
+        d = self.config.camera_distance_iod
+        n = perf.normal @ pose.rotation.T
+        if math.isinf(d):
+            return n[:, 2]
+        ray = np.array([-perf.offset[0], -perf.offset[1], d]) - pose_points(pose, perf.model)
+        return np.einsum("ij,ij->i", n, ray) / np.linalg.norm(ray, axis=1)
 
     def _pose_residual(self, pos: np.ndarray, which: np.ndarray, pose: HeadPose) -> np.ndarray:
         """Pixel distance of the markers ``which`` from where ``pose`` puts them with their last
@@ -429,8 +535,10 @@ class FaceTracker:
     def _dot_ok(self, idx: np.ndarray, contrast: np.ndarray, area: np.ndarray) -> np.ndarray:
         perf, cfg = self._performer, self.config
         lo, hi = cfg.area_ratio
-        rel = area / perf.area[idx]
-        return (contrast >= cfg.min_contrast_ratio * perf.contrast[idx]) & (rel >= lo) & (rel <= hi)
+        rel = area / (perf.area[idx] * self._foreshortening[idx])
+        # a dot much darker than the light makes it has run into a shadow or the face's silhouette
+        darkest = MAX_CONTRAST_RATIO * max(getattr(self, "_light", 1.0), 1.0) * perf.contrast[idx]
+        return (contrast >= cfg.min_contrast_ratio * perf.contrast[idx]) & (contrast <= darkest) & (rel >= lo) & (rel <= hi)
 
     def _fit_pose(self, pos: np.ndarray, found: np.ndarray) -> HeadPose:
         perf = self._performer
@@ -475,8 +583,12 @@ class FaceTracker:
         h, w = channel.shape
         reach = int(np.ceil(cfg.search_radius_iod * perf.iod_px))
         # a stable marker moves only with the head: it is where the pose puts it (the drift check's
-        # bound) when at least 4 others fix the pose
-        stable_reach = MAX_POSE_RESIDUAL_IOD * perf.iod_px if (perf.stable & found).sum() >= 4 else reach
+        # bound) when at least 4 others fix the pose, and not all on one line (the eye corners alone
+        # leave the pitch free, so the nose tip gets the full reach)
+        fixers = perf.face0[perf.stable & found]
+        spread = np.linalg.svd(fixers - fixers.mean(0), compute_uv=False) if len(fixers) >= 4 else np.zeros(2)
+        well_posed = len(fixers) >= 4 and spread[1] >= MIN_POSE_SPREAD * spread[0]
+        stable_reach = MAX_POSE_RESIDUAL_IOD * perf.iod_px if well_posed else reach
         others = pos[found]
         anchors = np.vstack([others, pred])
         owner = np.concatenate([np.full(len(others), -1), np.arange(len(lost))])
@@ -491,41 +603,53 @@ class FaceTracker:
             patch = channel[y0:y1, x0:x1]
             ksize = 2 * int(np.ceil(2 * r)) + 3
             tophat = cv2.morphologyEx(patch, cv2.MORPH_BLACKHAT, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ksize, ksize)))
+            levels = []
             for level in SEARCH_LEVELS:
                 binary = (tophat >= level * cfg.min_contrast_ratio * perf.contrast[i]).astype(np.uint8)
-                n, _, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+                n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
                 if n <= 1:
                     break
                 cand = cents[1:] + (x0, y0)
                 areas = stats[1:, cv2.CC_STAT_AREA]
                 d = np.linalg.norm(cand - pred[k], axis=1)
-                bw, bh = stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]
                 plausible = (d <= (stable_reach if perf.stable[i] else reach)) & (areas >= 0.3 * perf.area[i]) & (areas <= 3.0 * np.pi * (2 * r) ** 2)
-                # a dot, not a piece of a crease or the lip slit: compact and not much elongated
-                plausible &= (np.maximum(bw, bh) <= SEARCH_MAX_ELONGATION * np.minimum(bw, bh) + 1) & (areas >= SEARCH_MIN_FILL * bw * bh)
-                nearest = owner[np.argmin(np.linalg.norm(cand[:, None] - anchors[None], axis=2), axis=1)]
-                plausible &= nearest == k
-                if len(others):
+                if plausible.any():
+                    nearest = owner[np.argmin(np.linalg.norm(cand[:, None] - anchors[None], axis=2), axis=1)]
+                    plausible &= nearest == k
+                if plausible.any() and len(others):
                     near_other = np.min(np.linalg.norm(cand[:, None] - others[None], axis=2), axis=1) < 0.5 * perf.min_gap_px
                     plausible &= ~near_other
-                if self._take_candidate(channel, pos, found, i, cand, plausible, d):
-                    others = np.vstack([others, pos[i][None]])
-                    break
+                # a dot, not a piece of a crease or the lip slit: an ellipse no more elongated than a
+                # dot seen from the side
+                if plausible.any():
+                    ids = np.flatnonzero(plausible) + 1
+                    plausible[ids - 1] = dot_shaped(blob_shapes(tophat, labels, stats, ids), min_fill=SEARCH_MIN_FILL)
+                levels.append((cand, plausible, d))
+            if levels and self._take_candidate(channel, pos, found, i, levels):
+                others = np.vstack([others, pos[i][None]])
 
-    def _take_candidate(self, channel, pos, found, i, cand, plausible, d) -> bool:
-        """Refine the plausible candidates nearest first; the first that looks like marker ``i``'s
-        dot sets ``pos[i]`` and ``found[i]`` (in place). True when one did."""
+    def _take_candidate(self, channel, pos, found, i, levels) -> bool:
+        """Refine the plausible candidates of every binarisation level (``levels``: (candidates,
+        plausible, distance to the prediction) each), all at once, and take from the first level
+        that has one the nearest that looks like marker ``i``'s dot: it sets ``pos[i]`` and
+        ``found[i]`` (in place). True when one did."""
         perf = self._performer
-        for j in np.argsort(np.where(plausible, d, np.inf)):
-            if not plausible[j]:
-                return False
-            near = np.where(found[perf.nearest[i], None], pos[perf.nearest[i]], FAR)
-            c, contrast, area = refine_markers(channel, cand[j][None], radius_px=float(perf.radius[i]), others=near[None])
-            if np.all(np.isfinite(c)) and self._dot_ok(np.array([i]), contrast, area)[0]:
-                pos[i] = c[0]
-                found[i] = True
-                return True
-        return False
+        picks = [idx[np.argsort(d[idx], kind="stable")] for cand, plausible, d in levels for idx in [np.flatnonzero(plausible)]]
+        if not any(len(p) for p in picks):
+            return False
+        points = np.vstack([cand[p] for (cand, _, _), p in zip(levels, picks)])
+        near = np.where(found[perf.nearest[i], None], pos[perf.nearest[i]], FAR)
+        c, contrast, area = refine_markers(
+            channel, points, radius_px=float(perf.radius[i]), others=np.repeat(near[None], len(points), axis=0),
+            iterations=SEARCH_REFINE_ITERATIONS,
+        )
+        ok = np.all(np.isfinite(c), axis=1) & self._dot_ok(np.full(len(points), i), contrast, area)
+        if not ok.any():
+            return False
+        k = int(np.argmax(ok))  # candidates are in level order, nearest first within a level
+        pos[i] = c[k]
+        found[i] = True
+        return True
 
     # -- output --------------------------------------------------------------------------------
     def _empty(self, t: float, status: str) -> FrameResult:
@@ -540,15 +664,21 @@ class FaceTracker:
         found = np.zeros(n, bool)
         marked[perf.marker_fp] = True
         found[perf.marker_fp] = self._found
-        markers[perf.marker_fp[self._found]] = self._pos[self._found]
+        pos = self._pos
+        if self._eccentricity is not None and self._found.any():
+            pos = pos.copy()
+            k = np.flatnonzero(self._found)
+            pos[k] -= self._eccentricity_gain * self._eccentricity.offsets_px(self._pose, k)
+        markers[perf.marker_fp[self._found]] = pos[self._found]
         # root joint: rotate about the rig point under the face-units origin, then translate
         translation = perf.pivot - pose.rotation @ perf.pivot + pose.translation * self.target_iod
         return FrameResult(t, status, markers, marked, found, offsets, pose.rotation.copy(), translation)
 
 
-def _marker_sites(target, fps: np.ndarray) -> np.ndarray:
+def _marker_sites(target, fps: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
     """(30, 3) rest positions of the target's marker sites (:mod:`tracking.sites`: dots sit beside
-    creases, at other depths than their FPs) where the target has a mesh with FP anchors; else the FPs."""
+    creases, at other depths than their FPs) and (30, 3) the skin's normals under them where the
+    target has a mesh with FP anchors; else the FPs and None."""
     if all(getattr(target, a, None) is not None for a in ("vertices", "faces", "fp_triangles", "fp_barycentric")):
         verts = np.asarray(target.vertices)
         key = (id(target), verts.shape, hash(np.asarray(fps).tobytes()), hash(verts[:: max(len(verts) // 64, 1)].tobytes()))
@@ -557,16 +687,40 @@ def _marker_sites(target, fps: np.ndarray) -> np.ndarray:
             return hit[1]
         try:
             sites = site_positions(target)
+            normals = site_normals(target, sites)
         except (ValueError, IndexError):
-            return np.asarray(fps, dtype=np.float64)
+            return np.asarray(fps, dtype=np.float64), None
         if len(_SITE_CACHE) > 8:
             _SITE_CACHE.clear()
-        _SITE_CACHE[key] = (target, sites)  # the search takes about a second
-        return sites
-    return np.asarray(fps, dtype=np.float64)
+        _SITE_CACHE[key] = (target, (sites, normals))  # the search takes about a second
+        return sites, normals
+    return np.asarray(fps, dtype=np.float64), None
 
 
-_SITE_CACHE: dict[tuple, tuple[object, np.ndarray]] = {}
+_SITE_CACHE: dict[tuple, tuple[object, tuple[np.ndarray, np.ndarray | None]]] = {}
+_SAMPLE_CACHE: dict[tuple, list] = {}
+
+#: Radius, IODs, to which the target's skin under each marker site is sampled for the eccentricity
+#: correction: twice the synthetic dots' (a performer's dots of up to 4 mm).
+SAMPLE_RADIUS_IOD = 0.05
+#: ... on a grid this fine, IODs: a tenth of the synthetic dots' radius (the predicted offsets
+#: change by under 0.01 px on halving it; twice as coarse moves them by 0.05 px at the rims).
+SAMPLE_STEP_IOD = 0.0025
+
+
+def _target_dot_samples(target, sites: np.ndarray, target_iod: float) -> list | None:
+    """The target's skin under each marker site, sampled to :data:`SAMPLE_RADIUS_IOD` for the
+    eccentricity correction (:func:`tracking.eccentricity.dot_samples`); cached per mesh."""
+    if getattr(target, "vertices", None) is None or getattr(target, "faces", None) is None:
+        return None
+    verts, faces = np.ascontiguousarray(target.vertices), np.ascontiguousarray(target.faces)
+    key = (verts.shape, hash(verts.tobytes()), hash(faces.tobytes()), hash(np.asarray(sites).tobytes()), target_iod)
+    samples = _SAMPLE_CACHE.get(key)
+    if samples is None:
+        samples = dot_samples(verts, faces, sites, SAMPLE_RADIUS_IOD * target_iod, step=SAMPLE_STEP_IOD * target_iod)
+        _SAMPLE_CACHE.clear()
+        _SAMPLE_CACHE[key] = samples
+    return samples
 
 
 def _to_face(px: np.ndarray, origin: np.ndarray, iod_px: float) -> np.ndarray:

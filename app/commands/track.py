@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         camera_distance_iod=math.inf if args.camera_distance <= 0 else args.camera_distance,
     )
     tracker = FaceTracker(load_target(args.rig), config=config)
-    source = CameraSource(args.camera) if args.camera is not None else open_source(args.video, fps=args.fps)
+    source = CameraSource(args.camera) if args.camera is not None else open_source(args.video, fps=args.fps, gray=config.color is None)
     update, close = progress_bar("track", quiet=args.quiet or args.camera is not None)
     try:
         run_ = track_source(

@@ -1,0 +1,253 @@
+"""Where a dot's image centre lies off the image of its centre: the eccentricity of dots on curved skin.
+
+A marker dot is a disc of ink on the skin. Its image is not centred on the image of the disc's centre:
+the skin curves away, and the half of the dot that faces the camera less is foreshortened more, so
+the image's centroid (what :func:`tracking.markers.refine_markers` measures) lies toward the half
+that faces the camera (for a dot of radius r on skin of curvature radius R seen at angle theta, by
+about r^2 sin(theta) / 2R; perspective adds a little). At the side of the nose, the chin or the jaw
+that is a few tenths of a pixel at 640 x 480, the largest part of the error of a well-tracked dot.
+(In photogrammetry, the "eccentricity error" of circular targets.)
+
+:class:`DotEccentricity` predicts that offset from the target's skin: it samples each marker's
+dot on the target's rest surface (ink within the dot radius of the marker site, as the synthetic
+renderer paints it), turns the samples with the head pose, projects them with the tracker's
+camera, and takes the centroid of their image (each sample weighted by its projected area) minus
+the image of the site. The tracker subtracts it from the measured centroid.
+
+The prediction holds only as far as the performer's skin under each dot is shaped like the
+target's. :meth:`DotEccentricity.agreement` checks that on the neutral frame: the dots'
+measured elongation (second moments) against the predicted one; the tracker scales the
+correction by it, so dots that are round where the model expects them foreshortened (a flat dot
+face, or a face unlike the target's) get no correction.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from tracking.headpose import HeadPose, project
+
+#: Sample spacing on the dot, in dot radii.
+SAMPLE_STEP_RADII = 0.2
+
+
+def dot_samples(
+    vertices: np.ndarray, faces: np.ndarray, sites: np.ndarray, radius: float, *, step: float | None = None
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Points of each dot's ink on the rest surface: those of the triangles near each site (the
+    centroids of a regular split of each triangle, no coarser than ``step``; default
+    :data:`SAMPLE_STEP_RADII` of ``radius``) within ``radius`` of it.
+
+    Returns, per site, (offsets (s, 3) from the site, rig units; areas (s,); unit normals (s, 3)).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    cross = np.cross(p1 - p0, p2 - p0)
+    double_area = np.linalg.norm(cross, axis=1)
+    unit = cross / np.maximum(double_area, 1e-300)[:, None]
+    centroids = (p0 + p1 + p2) / 3.0
+    longest = np.max(np.linalg.norm(np.stack([p1 - p0, p2 - p1, p0 - p2]), axis=2), axis=0)
+    out = []
+    for site in np.asarray(sites, dtype=np.float64):
+        near = np.flatnonzero(np.linalg.norm(centroids - site, axis=1) <= radius + longest)
+        if len(near) == 0:
+            out.append((np.zeros((1, 3)), np.zeros(1), np.array([[0.0, 0.0, 1.0]])))
+            continue
+        pts, wts, nrm = [], [], []
+        per = np.maximum(np.ceil(longest[near] / (step or SAMPLE_STEP_RADII * radius)).astype(int), 1)
+        for steps in np.unique(per):  # triangles split alike, together
+            tri = near[per == steps]
+            u, w = _split(int(steps))
+            q = p0[tri, None] + u[None, :, None] * (p1 - p0)[tri, None] + w[None, :, None] * (p2 - p0)[tri, None]
+            inside = ((q - site) ** 2).sum(axis=2) <= radius**2  # (t, g)
+            t_idx = np.nonzero(inside)[0]
+            pts.append(q[inside] - site)
+            wts.append(0.5 * double_area[tri][t_idx] / len(u))
+            nrm.append(unit[tri][t_idx])
+        out.append((np.vstack(pts), np.concatenate(wts), np.vstack(nrm)))
+    return out
+
+
+def _split(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Barycentric (u, w) of the centroids of the upward sub-triangles of a triangle split in
+    ``steps`` along each edge (equal areas)."""
+    a, b = np.meshgrid(np.arange(steps), np.arange(steps), indexing="ij")
+    keep = a + b <= steps - 1
+    return (a[keep] + 1.0 / 3.0) / steps, (b[keep] + 1.0 / 3.0) / steps
+
+
+def pack_dots(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each dot's samples (:func:`dot_samples`, possibly of a larger radius) within ``radius`` of its
+    site, merged into cells (:func:`_clusters`) and padded into (k, s, 3) offsets, (k, s) weights
+    (zero in the padding) and (k, s, 3) normals."""
+    out = []
+    for o, w, n in samples:
+        inside = np.linalg.norm(o, axis=1) <= radius
+        out.append(_clusters(o[inside], w[inside], n[inside], radius) if inside.any() else (np.zeros((1, 3)), np.zeros(1), np.array([[0.0, 0.0, 1.0]])))
+    s = max(len(o[1]) for o in out)
+    offsets = np.zeros((len(out), s, 3))
+    weights = np.zeros((len(out), s))
+    normals = np.zeros((len(out), s, 3))
+    normals[..., 2] = 1.0
+    for k, (o, w, n) in enumerate(out):
+        offsets[k, : len(w)], weights[k, : len(w)], normals[k, : len(w)] = o, w, n
+    return offsets, weights, normals
+
+
+#: Each dot's samples are merged into this many rings of equal area and sectors (their area-weighted
+#: means): the prediction is a smooth average, and 24 points per dot keep it well under a 0.01 px
+#: change while making it 20 times cheaper per frame.
+CLUSTER_RINGS = 3
+CLUSTER_SECTORS = 8
+
+
+def _clusters(offsets: np.ndarray, weights: np.ndarray, normals: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge one dot's samples into ring-and-sector cells of its tangent plane (area-weighted means)."""
+    if weights.sum() <= 0:
+        return offsets, weights, normals
+    mean_n = weights @ normals
+    mean_n /= max(float(np.sqrt(mean_n @ mean_n)), 1e-300)
+    nx, ny, nz = mean_n
+    e1 = np.array([-nz, 0.0, nx]) if abs(ny) < 0.9 else np.array([0.0, nz, -ny])  # n x (0,1,0) or n x (1,0,0)
+    e1 /= np.sqrt(e1 @ e1)
+    e2 = np.array([ny * e1[2] - nz * e1[1], nz * e1[0] - nx * e1[2], nx * e1[1] - ny * e1[0]])
+    u, v = offsets @ e1, offsets @ e2
+    ring = np.minimum((CLUSTER_RINGS * (u**2 + v**2) / radius**2).astype(int), CLUSTER_RINGS - 1)
+    sector = ((np.arctan2(v, u) + np.pi) / (2 * np.pi) * CLUSTER_SECTORS).astype(int) % CLUSTER_SECTORS
+    cell = ring * CLUSTER_SECTORS + sector
+    n_cells = CLUSTER_RINGS * CLUSTER_SECTORS
+    w = np.bincount(cell, weights, n_cells)
+    used = w > 0
+    mean = np.stack([np.bincount(cell, weights * offsets[:, i], n_cells) for i in range(3)], axis=1)[used] / w[used, None]
+    nrm = np.stack([np.bincount(cell, weights * normals[:, i], n_cells) for i in range(3)], axis=1)[used]
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    return mean, w[used], nrm
+
+
+class DotEccentricity:
+    """Predicted centroid offsets of a performer's marker dots (see the module docstring).
+
+    Parameters
+    ----------
+    offsets, weights, normals
+        :func:`dot_samples` of the markers' sites, rig units.
+    model : (m, 3)
+        The markers' neutral 3D positions, face units (:class:`tracking.tracker.FaceTracker`).
+    unit : float
+        Face units per rig unit (1 / the target's IOD).
+    distance, offset
+        The tracker's camera (:mod:`tracking.headpose`).
+    iod_px : float
+        Pixels per face unit.
+    """
+
+    def __init__(self, offsets, weights, normals, model, *, unit: float, distance: float, offset: np.ndarray, iod_px: float) -> None:
+        self.model = np.asarray(model, dtype=np.float64)
+        self.local = np.asarray(offsets, dtype=np.float64) * unit  # (m, s, 3) face units
+        self.weights = np.asarray(weights, dtype=np.float64)
+        self.normals = np.asarray(normals, dtype=np.float64)
+        self.distance = float(distance)
+        self.offset = np.asarray(offset, dtype=np.float64)
+        self.iod_px = float(iod_px)
+        self.camera = np.array([-self.offset[0], -self.offset[1], self.distance])
+        self._stacked = np.concatenate([self.local.reshape(-1, 3), self.normals.reshape(-1, 3)])
+
+    def _image(self, pose: HeadPose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Projected samples (m, s, 2) face units, their projected-area weights (m, s), and the
+        projected centres (m, 2)."""
+        R, T = pose.rotation, pose.translation
+        m, s = self.weights.shape
+        centre = self.model @ R.T + T  # (m, 3)
+        turned = self._stacked @ R.T  # samples' offsets and normals, (2 m s, 3)
+        pts = turned[: m * s].reshape(m, s, 3) + centre[:, None, :]
+        n = turned[m * s :].reshape(m, s, 3)
+        if math.isinf(self.distance):
+            return pts[..., :2], self.weights * np.maximum(n[..., 2], 0.0), centre[:, :2]
+        ray = self.camera - pts
+        depth = ray[..., 2]  # distance - z
+        cos = (n * ray).sum(axis=2) / np.sqrt((ray * ray).sum(axis=2))
+        w = self.weights * np.maximum(cos, 0.0) / (depth * depth)
+        img = (pts[..., :2] + self.offset) * (self.distance / depth)[..., None] - self.offset
+        return img, w, project(centre, self.distance, self.offset)
+
+    def offsets_px(self, pose: HeadPose, which: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """(k, 2) pixels (x right, y down): image centroid of each dot minus the image of its centre."""
+        img, w, c0 = self._image(pose)
+        sw = w.sum(axis=1)
+        c = (w[..., None] * img).sum(axis=1) / np.where(sw > 0, sw, 1.0)[:, None]
+        d = np.where((sw > 0)[:, None], c - c0, 0.0) * self.iod_px
+        d[:, 1] *= -1.0
+        return d[which]
+
+    def covariances_px(self, pose: HeadPose) -> np.ndarray:
+        """(m, 2, 2) second moments of each dot's predicted image, pixels (x right, y down)."""
+        img, w, _ = self._image(pose)
+        sw = np.maximum(w.sum(axis=1), 1e-300)
+        mean = np.einsum("ks,ksi->ki", w, img) / sw[:, None]
+        d = (img - mean[:, None]) * self.iod_px
+        d[..., 1] *= -1.0
+        return np.einsum("ks,ksi,ksj->kij", w, d, d) / sw[:, None, None]
+
+    def agreement(self, measured: np.ndarray, pose: HeadPose = HeadPose()) -> float:
+        """How far the dots' measured shapes (m, 2, 2) show the predicted foreshortening, 0 to 1: the
+        least-squares scale of the predicted anisotropies (cxx - cyy, 2 cxy, over the trace) that fits
+        the measured ones, over the dots predicted clearly elongated."""
+        pred = _anisotropy(self.covariances_px(pose))
+        meas = _anisotropy(np.asarray(measured, dtype=np.float64))
+        use = (np.linalg.norm(pred, axis=1) >= MIN_PREDICTED_ANISOTROPY) & np.all(np.isfinite(meas), axis=1)
+        if use.sum() < 3:
+            return 0.0
+        g = float(np.sum(pred[use] * meas[use]) / np.sum(pred[use] ** 2))
+        return float(np.clip(g, 0.0, 1.0))
+
+
+#: Dots whose predicted anisotropy (|(cxx - cyy, 2 cxy)| / trace) is at least this (a disc seen at
+#: 35 degrees or more) decide :meth:`DotEccentricity.agreement`.
+MIN_PREDICTED_ANISOTROPY = 0.2
+
+
+def _anisotropy(cov: np.ndarray, normalise: bool = True) -> np.ndarray:
+    """(cxx - cyy, 2 cxy): the part of the second moments that an isotropic blur leaves alone;
+    over the trace with ``normalise``."""
+    a = np.column_stack([cov[:, 0, 0] - cov[:, 1, 1], 2.0 * cov[:, 0, 1]])
+    if not normalise:
+        return a
+    tr = cov[:, 0, 0] + cov[:, 1, 1]
+    return a / np.where(tr > 0, tr, np.nan)[:, None]
+
+
+def dot_covariances(channel: np.ndarray, centers: np.ndarray, radius_px: np.ndarray, threshold: float = 0.25) -> np.ndarray:
+    """(n, 2, 2) darkness-weighted second moments of the dots at ``centers`` (pixels; x right, y down),
+    less the pixel's own (1/12), in a window of twice each radius; NaN where the window leaves the image.
+    Background: the window border's median; weights: darkness below it less ``threshold`` of the peak."""
+    h, w = channel.shape
+    out = np.full((len(centers), 2, 2), np.nan)
+    for k, (c, r) in enumerate(zip(np.asarray(centers, dtype=np.float64), np.atleast_1d(radius_px))):
+        half = int(np.ceil(2.0 * r)) + 2
+        x, y = int(round(c[0])), int(round(c[1]))
+        if x - half < 0 or y - half < 0 or x + half >= w or y + half >= h:
+            continue
+        win = channel[y - half : y + half + 1, x - half : x + half + 1].astype(np.float64)
+        border = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
+        dark = np.median(border) - win
+        peak = dark.max()
+        if peak <= 0:
+            continue
+        wts = np.maximum(dark - threshold * peak, 0.0)
+        # only the blob under the centre: a neighbouring crease or dot in the window is not this dot
+        n, labels = cv2.connectedComponents((wts > 0).astype(np.uint8), connectivity=8)
+        lab = labels[half, half]
+        if lab == 0:
+            continue
+        wts = np.where(labels == lab, wts, 0.0)
+        ys, xs = np.mgrid[-half : half + 1, -half : half + 1]
+        sw = wts.sum()
+        mx, my = (wts * xs).sum() / sw, (wts * ys).sum() / sw
+        cxx = (wts * (xs - mx) ** 2).sum() / sw
+        cyy = (wts * (ys - my) ** 2).sum() / sw
+        cxy = (wts * (xs - mx) * (ys - my)).sum() / sw
+        out[k] = [[cxx, cxy], [cxy, cyy]]
+    return out
