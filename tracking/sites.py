@@ -77,7 +77,9 @@ def marker_sites(rig: Rig, dot_radius: float, *, reach_iod: float = SITE_REACH_I
         pts, owner, which, dist = pts[inside], owner[inside], which[inside], dist[inside]
         # the dot's patch: faces whose centroid lies within 1.5 dot radii of the candidate
         local = np.flatnonzero(np.linalg.norm(centroids - fp, axis=1) <= reach + patch + edge)
-        d2 = ((centroids[local][None] - pts[:, None]) ** 2).sum(-1)  # (c, l)
+        cl = centroids[local]
+        # (c, l) squared distances by |p|^2 + |c|^2 - 2 p.c: one matrix product, not a (c, l, 3) array
+        d2 = (pts * pts).sum(1)[:, None] + (cl * cl).sum(1)[None] - 2.0 * (pts @ cl.T)
         w = (d2 <= patch**2).astype(np.float64)
         summed = w @ area_normals[local]
         total = w @ lengths[local]

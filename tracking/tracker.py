@@ -681,9 +681,11 @@ def _marker_sites(target, fps: np.ndarray) -> tuple[np.ndarray, np.ndarray | Non
     target has a mesh with FP anchors; else the FPs and None."""
     if all(getattr(target, a, None) is not None for a in ("vertices", "faces", "fp_triangles", "fp_barycentric")):
         verts = np.asarray(target.vertices)
-        key = (id(target), verts.shape, hash(np.asarray(fps).tobytes()), hash(verts[:: max(len(verts) // 64, 1)].tobytes()))
+        # by content: load_reference() and a reloaded rig file give equal rigs, not the same object
+        key = (verts.shape, np.asarray(target.faces).shape, hash(np.asarray(fps).tobytes()),
+               hash(verts[:: max(len(verts) // 64, 1)].tobytes()), hash(np.asarray(target.fp_triangles).tobytes()))
         hit = _SITE_CACHE.get(key)
-        if hit is not None and hit[0] is target:
+        if hit is not None:
             return hit[1]
         try:
             sites = site_positions(target)
