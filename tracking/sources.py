@@ -146,7 +146,10 @@ class FileSource(VideoSource):
                     self._report(f"{self.path}: skipped {bad} undecodable frame(s) before frame {index}")
                 self._decoded += 1
                 if self._luma is not None:
-                    image = cv2.LUT(image, self._luma) if image.ndim == 2 else cv2.cvtColor(_as_bgr(image), cv2.COLOR_BGR2GRAY)
+                    if image.ndim != 2:
+                        image = cv2.cvtColor(_as_bgr(image), cv2.COLOR_BGR2GRAY)
+                    elif self._luma is not _IDENTITY_LUT:  # full-range luma needs no table
+                        image = cv2.LUT(image, self._luma)
                     return Frame(index, index / self.fps, image)
                 return Frame(index, index / self.fps, _as_bgr(image))
             bad += 1
