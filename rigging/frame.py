@@ -341,7 +341,8 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     """The similarity target -> reference frame: face location by NCC, then trimmed ICP from each
     candidate placement; the candidate whose ICP fits best (residual over the reference IOD) wins.
 
-    Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg``.
+    Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg`` and
+    ``yaws_searched`` (1, or 3 with the turned searches).
     """
     # The NCC runs on the target as given and, unless that already fits well
     # (:data:`EARLY_ACCEPT_IOD`), turned by +-TRY_YAW_DEG about Y: a face turned up to about 20 degrees
@@ -384,7 +385,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             fit(cands[-1][:CANDIDATES])
         yaws = 3
     if best[1] > RETRY_RESIDUAL_IOD * template.iod:
-        fit([c for per_yaw in cands for c in per_yaw[CANDIDATES:]])
+        fit([p for per_yaw in cands for p in per_yaw[CANDIDATES:]])
     sim, res = refine_similarity(ref_points, pts, best[0], iterations=15, with_rotation=with_rotation, tree=tree,
                                  ref_normals=ref_normals, target_normals=tn)
     return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation),
