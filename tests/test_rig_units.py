@@ -161,19 +161,26 @@ def _mouth_grid(n=41, slit_half_width=0.8):
     return v, np.array(faces, dtype=np.int64), fp
 
 
-def test_lip_conflicts_leave_each_lip_only_its_own_fps():
+def _random_lip_weights(n: int, seed: int):
+    """(upper-lip joints, lower-lip joints, (n, 31) dense weights: head 0.2 and random lip shares)."""
     from rigging.rig import LOWER_LIP_FPS, UPPER_LIP_FPS, fp_index
+
+    up = np.array([fp_index(k) + 1 for k in UPPER_LIP_FPS])
+    lo = np.array([fp_index(k) + 1 for k in LOWER_LIP_FPS])
+    rng = np.random.default_rng(seed)
+    d = np.zeros((n, 31))
+    d[:, 0] = 0.2
+    d[:, up] = rng.random((n, 3)) * 0.3
+    d[:, lo] = rng.random((n, 3)) * 0.3
+    d /= d.sum(1, keepdims=True)
+    return up, lo, d
+
+
+def test_lip_conflicts_leave_each_lip_only_its_own_fps():
     from rigging.weights import resolve_lip_conflicts
 
     v, f, fp = _mouth_grid()
-    up = np.array([fp_index(n) + 1 for n in UPPER_LIP_FPS])
-    lo = np.array([fp_index(n) + 1 for n in LOWER_LIP_FPS])
-    rng = np.random.default_rng(7)
-    d = np.zeros((len(v), 31))
-    d[:, 0] = 0.2
-    d[:, up] = rng.random((len(v), 3)) * 0.3
-    d[:, lo] = rng.random((len(v), 3)) * 0.3
-    d /= d.sum(1, keepdims=True)
+    up, lo, d = _random_lip_weights(len(v), seed=7)
     lip_total = d[:, np.r_[up, lo]].sum(1)
     out, changed = resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0)
     assert changed > 0
@@ -194,18 +201,10 @@ def test_lip_conflicts_leave_each_lip_only_its_own_fps():
 def test_lip_line_decides_where_the_geodesics_cannot():
     """Welded lips (no slit): near the lip line the geodesics to the two lips are about equal, so
     the side holding more (here random) weight decided; the lip line found on the target decides."""
-    from rigging.rig import LOWER_LIP_FPS, UPPER_LIP_FPS, fp_index
     from rigging.weights import LIP_LOWER_MARGIN_IOD, LIP_UPPER_MARGIN_IOD, lip_sides, resolve_lip_conflicts
 
     v, f, fp = _mouth_grid(slit_half_width=0.0)
-    up = np.array([fp_index(n) + 1 for n in UPPER_LIP_FPS])
-    lo = np.array([fp_index(n) + 1 for n in LOWER_LIP_FPS])
-    rng = np.random.default_rng(9)
-    d = np.zeros((len(v), 31))
-    d[:, 0] = 0.2
-    d[:, up] = rng.random((len(v), 3)) * 0.3
-    d[:, lo] = rng.random((len(v), 3)) * 0.3
-    d /= d.sum(1, keepdims=True)
+    up, lo, d = _random_lip_weights(len(v), seed=9)
     line = np.array([[-0.8, 0.0], [0.0, 0.0], [0.8, 0.0]])
     near, gu, gl = lip_sides(v, f, fp, 1.0)
     diff = gu - gl
