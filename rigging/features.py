@@ -355,6 +355,25 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     return fp, found
 
 
+def vertical_profile(vertices: np.ndarray, faces: np.ndarray, x: float, top: float, bottom: float, iod: float
+                     ) -> np.ndarray | None:
+    """(h,) front-most depth down the vertical at ``x`` from ``top`` to ``bottom``, one value per
+    :data:`PIXEL_IOD` row (the mean over a 5-pixel-wide strip; NaN where no surface), or None when
+    no triangle comes near the strip."""
+    pix = PIXEL_IOD * iod
+    hw = 2.5 * pix
+    h = int(round((top - bottom) / pix))
+    v = vertices
+    inb = (np.abs(v[:, 0] - x) < 0.05 * iod) & (v[:, 1] < top + 0.05 * iod) & (v[:, 1] > bottom - 0.05 * iod)
+    sel = faces[inb[faces].any(1)]
+    if len(sel) == 0:
+        return None
+    depth, _ = rasterize_depth(v, sel, ((x - hw, x + hw), (bottom, top)), (h, 5))
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(depth, axis=1)
+
+
 #: Chin search, below the lower lip's midpoint: the mentolabial fold is the deepest midline point
 #: between these two drops (0.5 and 2 cm on the reference) ...
 FOLD_RANGE_IOD = (0.057, 0.23)
@@ -374,18 +393,10 @@ def lock_chin(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     k = fp_index("chin")
     pix = PIXEL_IOD * iod
     top, bottom = lm[1] - FOLD_RANGE_IOD[0] * iod, lm[1] - (CHIN_DROP_IOD + 0.02) * iod
-    hw = 2.5 * pix
-    bounds = ((lm[0] - hw, lm[0] + hw), (bottom, top))
-    h = int(round((top - bottom) / pix))
-    v = vertices
-    inb = (np.abs(v[:, 0] - lm[0]) < 0.05 * iod) & (v[:, 1] < top + 0.05 * iod) & (v[:, 1] > bottom - 0.05 * iod)
-    sel = faces[inb[faces].any(1)]
-    if len(sel) == 0:
+    z = vertical_profile(vertices, faces, lm[0], top, bottom, iod)
+    if z is None:
         return fp, False
-    depth, _ = rasterize_depth(v, sel, bounds, (h, 5))
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        z = np.nanmean(depth, axis=1)
+    h = len(z)
     y = top - (np.arange(h) + 0.5) * pix
     drop = (lm[1] - y) / iod
     infold = (drop <= FOLD_RANGE_IOD[1]) & np.isfinite(z)
@@ -423,17 +434,10 @@ def lock_jaw(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
     k = fp_index(f"jaw_{side}")
     pix = PIXEL_IOD * iod
     top, bottom = c[1] - JAW_START_IOD * iod, c[1] - JAW_END_IOD * iod
-    hw = 2.5 * pix
-    h = int(round((top - bottom) / pix))
-    v = vertices
-    inb = (np.abs(v[:, 0] - c[0]) < 0.05 * iod) & (v[:, 1] < top + 0.05 * iod) & (v[:, 1] > bottom - 0.05 * iod)
-    sel = faces[inb[faces].any(1)]
-    if len(sel) == 0:
+    z = vertical_profile(vertices, faces, c[0], top, bottom, iod)
+    if z is None:
         return fp, False
-    depth, _ = rasterize_depth(v, sel, ((c[0] - hw, c[0] + hw), (bottom, top)), (h, 5))
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        z = np.nanmean(depth, axis=1)
+    h = len(z)
     slope = np.full(h, np.nan)
     slope[1:-1] = (z[:-2] - z[2:]) / (2 * pix)
     steep = np.flatnonzero(np.nan_to_num(slope, nan=0.0) > 1.0)
@@ -468,5 +472,5 @@ LOCK_CHIN = False
 #: Whether the jaw rule runs (dev faces: median 3.9 -> 3.5 % IOD left, 4.2 -> 4.1 % right).
 LOCK_JAW = True
 
-__all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "render_mouth", "crease_strength", "trace_lip_line", "corner_from_line",
+__all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "vertical_profile", "render_mouth", "crease_strength", "trace_lip_line", "corner_from_line",
            "lip_points", "MouthImage"]

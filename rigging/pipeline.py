@@ -180,6 +180,15 @@ def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return labels, skin
 
 
+def _refined_warps(fv: np.ndarray, ff: np.ndarray, xdef: np.ndarray, iod: float) -> tuple[MeshWarp, MeshWarp]:
+    """(reference -> target, target -> reference) warps of the reference face mesh ``(fv, ff)``
+    refined to ``xdef``; the inverse falls back to a smooth warp off the mesh."""
+    fwd = MeshWarp(fv, ff, xdef, cache=True)
+    inv = MeshWarp(xdef, ff, fv)
+    inv.fallback = smooth_warp(xdef, fv, iod)
+    return fwd, inv
+
+
 def rig(target, reference: Rig | None = None, *, method: str = "full",
         progress: Callable[[str, float], None] | None = None, cancel: Callable[[], bool] | None = None,
         depth_fn: DepthFn | None = None, debug_dir=None, image_size: tuple[int, int] = IMAGE_SIZE,
@@ -316,9 +325,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         fv, ff = face_submesh(ref.vertices, ref.faces, rc.face_vertices)
         xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                 tar_vertex_normals=tn_v, schedule=REFINE_SCHEDULE)
-        fwd = MeshWarp(fv, ff, xdef, cache=True)
-        inv = MeshWarp(xdef, ff, fv)
-        inv.fallback = smooth_warp(xdef, fv, iod)
+        fwd, inv = _refined_warps(fv, ff, xdef, iod)
         done("refine")
 
     # --- FPs -----------------------------------------------------------------------------------
@@ -341,9 +348,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                 # so that the weights follow the features as the FPs do.
                 xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, ref.fp_positions[moved],
                                         fp_snap[moved], iod, tar_vertex_normals=tn_v, schedule=ANCHORED_SCHEDULE)
-                fwd = MeshWarp(fv, ff, xdef, cache=True)
-                inv = MeshWarp(xdef, ff, fv)
-                inv.fallback = smooth_warp(xdef, fv, iod)
+                fwd, inv = _refined_warps(fv, ff, xdef, iod)
                 locked_pos = fp_snap[moved]
                 fp_snap = tloc.query(fwd(ref.fp_positions))[0]
                 fp_snap[moved] = locked_pos

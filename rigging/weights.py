@@ -173,15 +173,14 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
     diff = np.full(len(touched), np.nan)
     with np.errstate(invalid="ignore"):
         diff[has] = gu[p[has]] - gl[p[has]]  # inf - inf is nan: undecided
-        upper = np.where(diff < LIP_UPPER_MARGIN_IOD, True, upper)
-        upper = np.where(diff > LIP_LOWER_MARGIN_IOD, False, upper)
+        geo_upper, geo_lower = diff < LIP_UPPER_MARGIN_IOD, diff > LIP_LOWER_MARGIN_IOD
+    upper = np.where(geo_upper, True, upper)
+    upper = np.where(geo_lower, False, upper)
     if lip_line is not None and len(lip_line) >= 2:
         x, y = vertices[vertex_of[touched], 0], vertices[vertex_of[touched], 1]
         dy = y - np.interp(x, lip_line[:, 0], lip_line[:, 1])
         pad = LIP_LINE_PAD_IOD * iod
-        with np.errstate(invalid="ignore"):
-            undecided = ~((diff < LIP_UPPER_MARGIN_IOD) | (diff > LIP_LOWER_MARGIN_IOD))
-        by_line = undecided & (x >= lip_line[0, 0] - pad) & (x <= lip_line[-1, 0] + pad)
+        by_line = ~(geo_upper | geo_lower) & (x >= lip_line[0, 0] - pad) & (x <= lip_line[-1, 0] + pad)
         upper = np.where(by_line, dy > 0, upper)
         if normals is not None:
             ny = np.asarray(normals)[vertex_of[touched], 1]
