@@ -680,13 +680,12 @@ def _marker_sites(target, fps: np.ndarray) -> tuple[np.ndarray, np.ndarray | Non
     creases, at other depths than their FPs) and (30, 3) the skin's normals under them where the
     target has a mesh with FP anchors; else the FPs and None."""
     if all(getattr(target, a, None) is not None for a in ("vertices", "faces", "fp_triangles", "fp_barycentric")):
-        verts = np.asarray(target.vertices)
         # by content: load_reference() and a reloaded rig file give equal rigs, not the same object
-        key = (verts.shape, np.asarray(target.faces).shape, hash(np.asarray(fps).tobytes()),
-               hash(verts[:: max(len(verts) // 64, 1)].tobytes()), hash(np.asarray(target.fp_triangles).tobytes()))
+        key = _mesh_key(target.vertices, target.faces) + tuple(
+            hash(np.ascontiguousarray(a).tobytes()) for a in (fps, target.fp_triangles, target.fp_barycentric))
         hit = _SITE_CACHE.get(key)
         if hit is not None:
-            return hit[1]
+            return hit
         try:
             sites = site_positions(target)
             normals = site_normals(target, sites)
@@ -694,12 +693,18 @@ def _marker_sites(target, fps: np.ndarray) -> tuple[np.ndarray, np.ndarray | Non
             return np.asarray(fps, dtype=np.float64), None
         if len(_SITE_CACHE) > 8:
             _SITE_CACHE.clear()
-        _SITE_CACHE[key] = (target, (sites, normals))  # the search takes about a second
+        _SITE_CACHE[key] = (sites, normals)  # the search takes about half a second
         return sites, normals
     return np.asarray(fps, dtype=np.float64), None
 
 
-_SITE_CACHE: dict[tuple, tuple[object, tuple[np.ndarray, np.ndarray | None]]] = {}
+def _mesh_key(vertices, faces) -> tuple:
+    """Cache key of a mesh by its content (shape and bytes of its vertices and triangles)."""
+    v, f = np.ascontiguousarray(vertices), np.ascontiguousarray(faces)
+    return (v.shape, f.shape, hash(v.tobytes()), hash(f.tobytes()))
+
+
+_SITE_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = {}
 _SAMPLE_CACHE: dict[tuple, list] = {}
 
 #: Radius, IODs, to which the target's skin under each marker site is sampled for the eccentricity
@@ -716,7 +721,7 @@ def _target_dot_samples(target, sites: np.ndarray, target_iod: float) -> list | 
     if getattr(target, "vertices", None) is None or getattr(target, "faces", None) is None:
         return None
     verts, faces = np.ascontiguousarray(target.vertices), np.ascontiguousarray(target.faces)
-    key = (verts.shape, hash(verts.tobytes()), hash(faces.tobytes()), hash(np.asarray(sites).tobytes()), target_iod)
+    key = _mesh_key(verts, faces) + (hash(np.asarray(sites).tobytes()), target_iod)
     samples = _SAMPLE_CACHE.get(key)
     if samples is None:
         samples = dot_samples(verts, faces, sites, SAMPLE_RADIUS_IOD * target_iod, step=SAMPLE_STEP_IOD * target_iod)
