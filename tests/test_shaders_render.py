@@ -173,12 +173,17 @@ def _uv(rig):
     return (xy - xy.min(axis=0)) / np.ptp(xy, axis=0)
 
 
-def test_texture_variant_takes_the_skin_colour_from_the_image(renderer, target):
-    rig = random_rig(28)
+def _plain_render(renderer, target, seed):
+    """(random rig, a camera framing it, its plain render as int colours)."""
+    rig = random_rig(seed)
     camera = OrbitCamera.framing(rig.vertices, aspect=SIZE[0] / SIZE[1])
     renderer.upload(rig)
     renderer.draw(target.framebuffer, camera)
-    plain = target.read_color().astype(int)
+    return rig, camera, target.read_color().astype(int)
+
+
+def test_texture_variant_takes_the_skin_colour_from_the_image(renderer, target):
+    rig, camera, plain = _plain_render(renderer, target, 28)
     skin = np.round(np.array(SKIN_COLOR) * 255).astype(np.uint8)
     renderer.upload(rig, uv=_uv(rig), texture=np.tile(skin, (8, 8, 1)))
     renderer.draw(target.framebuffer, camera)
@@ -191,11 +196,7 @@ def test_texture_variant_takes_the_skin_colour_from_the_image(renderer, target):
 
 
 def test_marker_dots_paint_only_near_their_fps(renderer, target):
-    rig = random_rig(29)
-    camera = OrbitCamera.framing(rig.vertices, aspect=SIZE[0] / SIZE[1])
-    renderer.upload(rig)
-    renderer.draw(target.framebuffer, camera)
-    plain = target.read_color().astype(int)
+    rig, camera, plain = _plain_render(renderer, target, 29)
     renderer.draw(target.framebuffer, camera, options=DrawOptions(marker_radius=0.0))
     np.testing.assert_array_equal(target.read_color(), plain)  # radius 0 paints nothing
     chin = rig.fp_positions[FP_NAMES.index("chin")]
