@@ -119,9 +119,31 @@ def speed(video: Path) -> dict:
             "lat_med_ms": 1e3 * float(np.median(latencies)), "lat_p95_ms": 1e3 * float(np.percentile(latencies, 95))}
 
 
+def _speed_table(folder: Path, frames: int) -> list:
+    """Make the speed videos in ``folder``, time them (:func:`speed`) and print the table."""
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    cv2.setNumThreads(1)
+    speeds = []
+    for size in SPEED_SIZES:
+        video = folder / f"speed_{size[0]}x{size[1]}.mp4"
+        config = SynthConfig(size=size, frames=frames, seed=2000 + size[0], active_units=ACTIVE_UNITS)
+        render, units = make_renderer("dots", size, seed=config.seed)
+        synthesize(video, config, render_frame=render, units=units)
+        speeds.append((size, speed(video)))
+    print()
+    print("Speed, one core, decode + track + retarget, best of 3")
+    print(f"{'size':>10} {'fps (wall)':>11} {'fps (cpu)':>10} {'latency med':>12} {'latency p95':>12}")
+    for (w, h), s in speeds:
+        print(f"{f'{w}x{h}':>10} {s['fps_wall']:11.0f} {s['fps_cpu']:10.0f} {s['lat_med_ms']:10.2f} ms {s['lat_p95_ms']:9.2f} ms")
+    return speeds
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=150, help="frames per video (default 150)")
+    parser.add_argument("--seed-offset", type=int, default=0, help="add this to every accuracy video's seed: fresh "
+                        "videos for validation (e.g. 5000 gives seeds 6001-6015), the same nuisances and settings")
+    parser.add_argument("--no-speed", action="store_true", help="accuracy only")
     parser.add_argument("--keep", help="write the videos and truths here instead of a temporary folder; a video "
                         "whose truth is already there (same seed, renderer and frame count) is reused")
     args = parser.parse_args(argv)
@@ -131,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         folder.mkdir(parents=True, exist_ok=True)
         rows, all_err, all_fp, events, found = [], [], [], 0, 0
         for kind, seed, nuisances, extra in ACCURACY_VIDEOS:
+            seed += args.seed_offset
             video = folder / f"acc_{kind}_{seed}_{args.frames}.mp4"
             truth_path = video.with_suffix(".json")
             config = SynthConfig(frames=args.frames, seed=seed, nuisances=nuisances, active_units=ACTIVE_UNITS, **extra)
@@ -170,22 +193,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{label:>5}  {'(' + str(len(pick)) + ' videos)':<44} {ge.mean():8.3f} {np.percentile(ge, 95):7.3f} {'':>6} "
                   f"{gfo:>3}/{gev:<3} {100 * np.median(gfp):6.2f}%")
 
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-        cv2.setNumThreads(1)
-        speeds = []
-        for size in SPEED_SIZES:
-            video = folder / f"speed_{size[0]}x{size[1]}.mp4"
-            config = SynthConfig(size=size, frames=args.frames, seed=2000 + size[0], active_units=ACTIVE_UNITS)
-            render, units = make_renderer("dots", size, seed=config.seed)
-            synthesize(video, config, render_frame=render, units=units)
-            speeds.append((size, speed(video)))
-        print()
-        print("Speed, one core, decode + track + retarget, best of 3")
-        print(f"{'size':>10} {'fps (wall)':>11} {'fps (cpu)':>10} {'latency med':>12} {'latency p95':>12}")
-        for (w, h), s in speeds:
-            print(f"{f'{w}x{h}':>10} {s['fps_wall']:11.0f} {s['fps_cpu']:10.0f} {s['lat_med_ms']:10.2f} ms {s['lat_p95_ms']:9.2f} ms")
-
-        fps640 = speeds[0][1]["fps_cpu"]
+        speeds = [] if args.no_speed else _speed_table(folder, args.frames)
         print()
         for label, (e, fp, share) in groups.items():
             print(f"Targets ({label} videos): " + "; ".join([
@@ -198,7 +206,9 @@ def main(argv: list[str] | None = None) -> int:
         worst = [str(seed) for seed, m in per_video if not (m["mean"] <= TARGETS["mean"] and m["p95"] <= TARGETS["p95"]
                                                             and m["fp"] <= TARGETS["fp"] and m["found"] == m["events"])]
         print(f"Videos missing a target on their own: {', '.join(worst) if worst else 'none'}")
-        print(f"Speed: >= {TARGETS['fps']:.0f} fps at 640x480 (cpu time): {'ok' if fps640 >= TARGETS['fps'] else 'MISSED'}")
+        if speeds:
+            fps640 = speeds[0][1]["fps_cpu"]
+            print(f"Speed: >= {TARGETS['fps']:.0f} fps at 640x480 (cpu time): {'ok' if fps640 >= TARGETS['fps'] else 'MISSED'}")
     return 0
 
 

@@ -126,3 +126,33 @@ def test_foreshortened_dots_are_found_and_creases_are_not():
     d = np.linalg.norm(det.centers[:, None] - want[None], axis=2)
     assert len(det) == len(want)
     assert d.min(axis=0).max() < 0.1
+
+
+def _dot_beside_a_shadow(cx, cy, gap, *, size=64, radius=3.0):
+    """A dark dot of ``radius`` at (cx, cy) on skin, and a darker half-plane (the dark background
+    past the face's silhouette, or a shadow) ``gap`` pixels beyond its rim to the right, edges
+    anti-aliased and blurred a little as a camera sees them."""
+    yy, xx = np.mgrid[:size, :size].astype(np.float64)
+    img = np.full((size, size), 190.0)
+    dot = np.clip(radius + 0.5 - np.hypot(xx - cx, yy - cy), 0, 1)
+    img = img * (1 - dot) + 110.0 * dot
+    edge = cx + radius + gap
+    shadow = np.clip(xx - edge + 0.5, 0, 1)
+    img = img * (1 - shadow) + 30.0 * shadow
+    return cv2.GaussianBlur(img, (0, 0), 0.7).astype(np.uint8)
+
+
+def test_refinement_ignores_a_darker_blob_beside_the_dot():
+    """The centroid is the dot's own blob: a darker region apart from it in the window (the
+    silhouette behind a jaw dot, a shadow) neither pulls the centre toward it nor counts in the
+    dot's contrast and size."""
+    rng = np.random.default_rng(4)
+    for cx, cy in rng.uniform(28.0, 34.0, (8, 2)):
+        alone, c_alone, a_alone = refine_markers(_dot_beside_a_shadow(cx, cy, gap=40.0), np.array([[cx, cy]]), radius_px=3.0)
+        for gap in (1.5, 2.5):
+            img = _dot_beside_a_shadow(cx, cy, gap)
+            start = np.array([[cx, cy]]) + rng.uniform(-0.8, 0.8, 2)
+            c, contrast, area = refine_markers(img, start, radius_px=3.0, iterations=3)
+            assert np.linalg.norm(c[0] - (cx, cy)) < 0.1, (cx, cy, gap, c[0])
+            assert abs(contrast[0] - c_alone[0]) < 0.1 * c_alone[0]
+            assert abs(area[0] - a_alone[0]) <= 0.25 * a_alone[0]

@@ -1,4 +1,5 @@
 """The tracker on synthetic videos with exact truth (tracking.synth, no GL)."""
+import cv2
 import numpy as np
 import pytest
 
@@ -115,3 +116,32 @@ def test_a_marker_found_again_beside_a_dark_line_is_found_at_its_dot(clean_run):
             assert not result.found[j]  # the line alone is no dot
         if k >= 5:
             assert result.found[j] and np.linalg.norm(result.markers[j] - f.markers[j]) < 1.0  # METRICS: found again
+
+
+def test_a_marker_found_again_beside_a_dark_shadow_is_found_at_its_centre(clean_run):
+    """A hidden dot that comes back beside a larger, darker region (the dark background past the
+    face's silhouette at the jaw, a shadow) is found again at its own centre: the shadow, apart
+    from the dot, pulls neither the found-again position nor the tracked ones after it."""
+    frames = clean_run[0][:12]
+    j = fp_index("cheek_l")
+    tracker = FaceTracker(GenericTarget(), config=TrackerConfig(smoothing=None))
+    skin = np.median(frames[0].image.reshape(-1, 3), axis=0)
+    r = DotFaceRenderer(DEFAULT_FP_LAYOUT, SIZE, seed=11).dot_radius_px
+    errors = []
+    for k, f in enumerate(frames):
+        image = f.image.copy()
+        mx, my = f.markers[j]
+        if 2 <= k < 5:
+            iy, ix = int(round(my)), int(round(mx))
+            image[iy - 6 : iy + 7, ix - 6 : ix + 7] = skin  # the dot hidden
+        # a dark disc whose rim passes 2 px from the dot's, on its lower right
+        d = np.array([1.0, 1.0]) / np.sqrt(2.0)
+        centre = np.array([mx, my]) + d * (r + 2.0 + 12.0)
+        cv2.circle(image, tuple(int(v) for v in np.round(centre * 16)), 12 * 16, (30, 30, 30), -1, cv2.LINE_AA, shift=4)
+        result = tracker.process(image, f.t)
+        if 2 <= k < 5:
+            assert not result.found[j]  # the shadow alone is no dot
+        elif k >= 5:
+            assert result.found[j]
+            errors.append(np.linalg.norm(result.markers[j] - f.markers[j]))
+    assert errors[0] < 0.5 and max(errors) < 0.5, errors

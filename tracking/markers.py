@@ -248,6 +248,42 @@ def _disc_basis(half: int) -> tuple[np.ndarray, np.ndarray]:
     return offs, np.vstack([np.ones(nd, np.float32), offs.T])
 
 
+@functools.lru_cache(maxsize=16)
+def _blob_geometry(half: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """For the refinement window of half-size ``half``: each disc pixel's flat index in a tile of
+    ``(2 half + 2) x (2 half + 1)`` pixels (the window plus one empty row, so tiles stacked in one
+    image do not touch), the disc pixels in order of distance from the centre, and the tile size."""
+    ox, oy, nd = _window_geometry(half)[:3]
+    side = 2 * half + 1
+    flat = ((oy[:nd] + half) * side + ox[:nd] + half).astype(np.int64)
+    order = np.argsort(ox[:nd] ** 2 + oy[:nd] ** 2, kind="stable")
+    return flat, order, (side + 1) * side
+
+
+def _centre_blobs(mask: np.ndarray, half: int, forbid: np.ndarray | None = None) -> np.ndarray:
+    """(m, nd) bool: of each window's disc pixels ``mask`` (m, nd), the 8-connected blob that holds
+    the masked pixel nearest the window's centre, leaving out the pixels of ``forbid`` (m, nd) and
+    their neighbours (every window's at once: the windows are tiled into one image for one
+    ``cv2.connectedComponents``)."""
+    m = len(mask)
+    if m == 0:
+        return mask
+    flat, order, tile = _blob_geometry(half)
+    side = 2 * half + 1
+    image = np.zeros((m, tile), np.uint8)
+    image[:, flat] = mask
+    if forbid is not None:
+        banned = np.zeros((m, tile), np.uint8)
+        banned[:, flat] = forbid
+        banned = cv2.dilate(banned.reshape(-1, side), np.ones((3, 3), np.uint8)).reshape(m, tile)
+        image &= 1 - banned
+        mask = mask & (image[:, flat] > 0)
+    _, labels = cv2.connectedComponents(image.reshape(-1, side), connectivity=8, ltype=cv2.CV_32S)
+    labels = labels.reshape(m, tile)[:, flat]
+    seed = order[np.argmax(mask[:, order], axis=1)]
+    return (labels == labels[np.arange(m), seed][:, None]) & mask
+
+
 def _solve_sym3(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """(m, 3) solutions of m symmetric 3 x 3 systems (normal (m, 9) row-major, rhs (m, 3)) by cofactors."""
     a, b, c, d, e, f = (normal[:, i].astype(np.float64) for i in (0, 1, 2, 4, 5, 8))
@@ -337,6 +373,22 @@ def refine_markers(
                 dark[dxd * rel[:, j, :1] + dyd * rel[:, j, 1:] > half_sq[:, j : j + 1]] = 0.0
         peak = dark.max(axis=1)
         wts = np.maximum(dark - CENTROID_THRESHOLD * peak[:, None], 0.0)
+        # only the dark blob under the window's centre: a crease, a shadow or the face's silhouette
+        # beside the dot, apart from it, would pull the centroid toward itself
+        above = wts > 0
+        blob = _centre_blobs(above, half)
+        apart = above & ~blob
+        if apart.any():
+            own = np.where(blob, dark, 0.0).max(axis=1)
+            # the blob apart from the dot was darker: the dot's rim lies below that level, and the
+            # dot is the blob at the centre at its own level, kept a pixel away from the other
+            fainter = np.flatnonzero(own < peak)
+            if len(fainter):
+                d = dark[fainter]
+                mask = d > CENTROID_THRESHOLD * own[fainter, None]
+                blob[fainter] = _centre_blobs(mask, half, forbid=apart[fainter])
+                peak[fainter] = own[fainter]
+            wts = np.maximum(np.where(blob, dark, 0.0) - CENTROID_THRESHOLD * peak[:, None], 0.0)
         sw = wts.sum(axis=1)
         good = (peak > 0) & (sw > 0)
         # row by row (einsum), not a matrix product, whose sums depend on the batch: a dot's

@@ -12,7 +12,7 @@
    marker sites (:mod:`tracking.sites`); a stable marker the pose fitted without it puts far
    from where it is tracked has drifted off its dot and is flagged lost;
 4. lost markers are searched for near where the head pose and their last expression put them;
-   a marker whose skin the head pose turns more than 75 degrees from the camera is lost until it
+   a marker whose skin the head pose turns more than 70 degrees from the camera is lost until it
    turns back (a dot seen that edge-on slides onto the face's silhouette);
 5. displacements, head removed, in IODs, become FP offsets on the target (:mod:`tracking.retarget`),
    smoothed by a One Euro filter (:mod:`tracking.filters`);
@@ -82,9 +82,11 @@ SEARCH_MIN_FILL = 0.6
 SEARCH_REFINE_ITERATIONS = 1
 
 #: A marker whose skin turns farther than this from the view ray (head pose and the target's
-#: skin normal at its site) is lost: seen at 75 degrees a dot is a quarter as wide as long, the
-#: most :data:`tracking.markers.MAX_DOT_ELONGATION` detects.
-MAX_VIEW_ANGLE_DEG = 75.0
+#: skin normal at its site) is lost: seen at 70 degrees a dot is a third as wide as long, a 3 px
+#: dot under 2 px across, no wider than the blur; at the jaw it then lies on the face's silhouette,
+#: whose notches (the dark background in a concave corner) look as much like a dot as it does, and
+#: tracking it on to 75 degrees (:data:`tracking.markers.MAX_DOT_ELONGATION`) slides it onto one.
+MAX_VIEW_ANGLE_DEG = 70.0
 MIN_FACING_COS = math.cos(math.radians(MAX_VIEW_ANGLE_DEG))
 
 #: A tracked dot darker than this share of its neutral contrast (times the frame's light, the
@@ -537,8 +539,11 @@ class FaceTracker:
         lo, hi = cfg.area_ratio
         rel = area / (perf.area[idx] * self._foreshortening[idx])
         # a dot much darker than the light makes it has run into a shadow or the face's silhouette
-        darkest = MAX_CONTRAST_RATIO * max(getattr(self, "_light", 1.0), 1.0) * perf.contrast[idx]
-        return (contrast >= cfg.min_contrast_ratio * perf.contrast[idx]) & (contrast <= darkest) & (rel >= lo) & (rel <= hi)
+        light = getattr(self, "_light", 1.0)
+        darkest = MAX_CONTRAST_RATIO * max(light, 1.0) * perf.contrast[idx]
+        # ... and one fainter than its share of the neutral contrast in this light has an occluder on it
+        faintest = cfg.min_contrast_ratio * min(light, 1.0) * perf.contrast[idx]
+        return (contrast >= faintest) & (contrast <= darkest) & (rel >= lo) & (rel <= hi)
 
     def _fit_pose(self, pos: np.ndarray, found: np.ndarray) -> HeadPose:
         perf = self._performer
@@ -625,14 +630,16 @@ class FaceTracker:
                     ids = np.flatnonzero(plausible) + 1
                     plausible[ids - 1] = dot_shaped(blob_shapes(tophat, labels, stats, ids), min_fill=SEARCH_MIN_FILL)
                 levels.append((cand, plausible, d))
-            if levels and self._take_candidate(channel, pos, found, i, levels):
+            if levels and self._take_candidate(channel, pos, found, i, levels, pred[k]):
                 others = np.vstack([others, pos[i][None]])
 
-    def _take_candidate(self, channel, pos, found, i, levels) -> bool:
+    def _take_candidate(self, channel, pos, found, i, levels, pred) -> bool:
         """Refine the plausible candidates of every binarisation level (``levels``: (candidates,
-        plausible, distance to the prediction) each), all at once, and take from the first level
-        that has one the nearest that looks like marker ``i``'s dot: it sets ``pos[i]`` and
-        ``found[i]`` (in place). True when one did."""
+        plausible, distance to the prediction) each), all at once, and take the one that looks like
+        marker ``i``'s dot and whose refined centre lies nearest its prediction ``pred`` (2,): it sets
+        ``pos[i]`` and ``found[i]`` (in place). True when one did. (Nearest over all levels, not the
+        nearest of the first level with one: a dot merged with the shadow beside it at the lowest
+        level is cut apart only at a higher one, where a farther, wrong blob must not beat it.)"""
         perf = self._performer
         picks = [idx[np.argsort(d[idx], kind="stable")] for cand, plausible, d in levels for idx in [np.flatnonzero(plausible)]]
         if not any(len(p) for p in picks):
@@ -646,7 +653,8 @@ class FaceTracker:
         ok = np.all(np.isfinite(c), axis=1) & self._dot_ok(np.full(len(points), i), contrast, area)
         if not ok.any():
             return False
-        k = int(np.argmax(ok))  # candidates are in level order, nearest first within a level
+        dist = np.where(ok, np.linalg.norm(c - pred, axis=1), np.inf)
+        k = int(np.argmin(dist))  # the first of equals: the lowest level's
         pos[i] = c[k]
         found[i] = True
         return True
