@@ -6,10 +6,13 @@ defined them on the reference, in a small frontal depth image of the mouth regio
 frame (the face looks down +Z, +Y up):
 
 * the whole mouth: when the warp missed the lip line by more than :data:`SHIFT_MIN_IOD` (a long
-  upper lip: a whole lip height), every mouth FP moves with it; the lip line is the widest crease
-  crossing the midline within :data:`CREASE_BAND_IOD` (the nose base is a narrower one);
+  upper lip: a whole lip height; a long lower face: two), every mouth FP moves with it, and the
+  chin and jaw points below it (:data:`FOLLOW_MOUTH`); the lip line is the widest crease crossing
+  the midline within :data:`CREASE_BAND_IOD` (the nose base is a narrower one; a mesh border is no
+  crease, :data:`CREASE_REACH_IOD`);
 * mouth corners: the lateral ends of the lip line, a crease (or an open slit) followed sideways
-  from the midline until it fades (:func:`trace_lip_line`);
+  from the midline until it fades (:func:`trace_lip_line`; through a weak stretch on a coarse
+  mesh, :data:`WEAK_SHARE`);
 * jaw points: straight below the (locked) mouth corner, the first skin facing down by more than
   45 degrees (:func:`lock_jaw`);
 * lip halfway points: moved by half their corner's correction (:data:`FOLLOW_CORNER`); the
@@ -35,7 +38,7 @@ from rigging.rig import fp_index
 PIXEL_IOD = 0.0035
 #: Half width and half height of the mouth depth image around the warped mouth centre.
 HALF_WIDTH_IOD = 0.3
-HALF_HEIGHT_IOD = 0.25
+HALF_HEIGHT_IOD = 0.35
 #: The lip line is a crease: its depth lies below the mean of the surface this far above and below
 #: (about 1 mm) ...
 CREASE_OFFSET_IOD = 0.0105
@@ -43,20 +46,28 @@ CREASE_OFFSET_IOD = 0.0105
 #: the mouth corner (measured on the dev faces: the ends agree with the true corners to ~1 mm).
 CREASE_DEPTH_IOD = 0.01
 #: The crease is searched this far above and below the warped lip midline midpoint: the warp can
-#: miss a long upper lip by a whole lip height (0.1 IOD) ...
-CREASE_BAND_IOD = 0.2
+#: miss a long upper lip by a whole lip height (0.1 IOD), a long lower face by twice that ...
+CREASE_BAND_IOD = 0.3
 #: ... where other creases lie too (the nose base, the mentolabial fold): each one in the band is
 #: followed sideways and the lip line is the widest (the nose base spans ~0.1-0.15 IOD, the lip line
 #: ~0.5); creases within this share of the widest width count as tied, and the nearest one wins.
 CREASE_TIE = 0.8
+#: A crease needs skin within this distance above it and below it (an open slit's lips); else it is a
+#: border of the mesh (:func:`crease_strength`).
+CREASE_REACH_IOD = 0.1
 #: A lip line at least this wide (IOD) is clearly the mouth: the mouth FPs may then move with it by up
 #: to :data:`LINE_MAX_MOVE_IOD` (the warp's whole-mouth error), not just :data:`CORNER_MAX_MOVE_IOD`.
 CONFIDENT_WIDTH_IOD = 0.3
-LINE_MAX_MOVE_IOD = 0.2
+LINE_MAX_MOVE_IOD = 0.3
 #: ... and followed sideways, column by column, moving at most this many pixels up or down per column.
 CREASE_STEP_PX = 2
 #: The crease may fade for up to this many columns (about 1 mm) and go on (a coarse mesh's facets).
 CREASE_GAP_PX = 3
+#: A coarse mesh's lip line fades between its vertices for longer than that: the crease goes on where
+#: a weak valley (at least this share of :data:`CREASE_DEPTH_IOD`) leads, within this length (IOD),
+#: to where it is strong again; its ends are still where it fades below the full depth.
+WEAK_SHARE = 0.5
+WEAK_BRIDGE_IOD = 0.1
 #: The corner's depth: the deepest surface within this many pixels (about 1 mm) of the crease's
 #: end (the true corner lies in the commissure, behind the surface seen from the front) ...
 CORNER_WINDOW_PX = 3
@@ -146,6 +157,17 @@ def crease_strength(img: MouthImage, iod: float) -> np.ndarray:
     k = max(1, int(round(CREASE_OFFSET_IOD / PIXEL_IOD)))
     s = np.zeros_like(d)
     s[k:-k] = 0.5 * (d[:-2 * k] + d[2 * k:]) - d[k:-k]
+    # A crease has skin on both sides: not within CREASE_REACH_IOD above, or not below, it is the
+    # mesh's border (a cropped face, a mask's edge), which the hole-as-deep rule would make a crease
+    # as wide as the mesh. An open slit has its lips above and below.
+    fin = np.isfinite(img.depth)
+    r = max(1, int(round(CREASE_REACH_IOD / PIXEL_IOD)))
+    c = np.vstack([np.zeros((1, fin.shape[1]), dtype=np.int64), np.cumsum(fin, axis=0)])  # c[i] = rows < i
+    h = fin.shape[0]
+    i = np.arange(h)
+    above = c[i] - c[np.maximum(i - r, 0)]  # finite in rows i - r .. i - 1
+    below = c[np.minimum(i + 1 + r, h)] - c[i + 1]  # finite in rows i + 1 .. i + r
+    s[(above == 0) | (below == 0)] = 0.0
     return s
 
 
@@ -215,10 +237,37 @@ def follow_crease(s: np.ndarray, i0: int, jm: int, thr: float) -> tuple[np.ndarr
                 end = j + step * float(np.clip((s0 - thr) / max(s0 - s1, 1e-30), 0.0, 1.0))
             gap += 1
             if gap > CREASE_GAP_PX:
-                ends[step] = end
-                break
+                resume = _weak_bridge(s, i, j, step, thr)
+                if resume is None:
+                    ends[step] = end
+                    break
+                for jg, ig in resume:
+                    rows[jg] = float(ig)
+                j, i = resume[-1]
+                gap = 0
     cols = np.array(sorted(rows))
     return cols, np.array([rows[c] for c in cols]), np.array([ends[-1], ends[1]])
+
+
+def _weak_bridge(s: np.ndarray, i: int, j: int, step: int, thr: float) -> list[tuple[int, int]] | None:
+    """From the crease's last column ``j`` (row ``i``), follow a weak valley (strength at least
+    :data:`WEAK_SHARE` of ``thr``) sideways for up to :data:`WEAK_BRIDGE_IOD`; the (column, row)
+    path up to where the crease is strong again, or None if it does not come back (its end stays)."""
+    h, w = s.shape
+    path = []
+    for _ in range(int(round(WEAK_BRIDGE_IOD / PIXEL_IOD))):
+        jn = j + step
+        if not 0 <= jn < w:
+            return None
+        a, b = max(i - CREASE_STEP_PX, 0), min(i + CREASE_STEP_PX + 1, h)
+        i = a + int(np.argmax(s[a:b, jn]))
+        j = jn
+        if s[i, j] < WEAK_SHARE * thr:
+            return None
+        path.append((j, i))
+        if s[i, j] >= thr:
+            return path
+    return None
 
 
 def corner_from_line(img: MouthImage, rows: np.ndarray, cols_end: float, side: float, iod: float,
@@ -321,6 +370,8 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
                 fp[fp_index(n), 1] += shift
                 found[n] = True
             fp0 = fp.copy()
+            if info is not None:
+                info["mouth_shift"] = float(shift)
     corner = {}
     for side, sgn, end in (("l", 1.0, ends[1]), ("r", -1.0, ends[0])):
         k = fp_index(f"mouth_corner_{side}")
@@ -457,7 +508,14 @@ def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
 
     Returns (fp (30, 3) copy with the found FPs moved, not yet snapped; dict FP name -> moved).
     """
+    info = {} if info is None else info
     fp, found = lock_mouth_features(vertices, faces, fp, iod, info=info)
+    shift = info.get("mouth_shift")
+    if shift is not None and FOLLOW_MOUTH:
+        # The warp missed the whole mouth (a long lower face): what lies below it missed as much.
+        for n in FOLLOW_MOUTH:
+            fp[fp_index(n), 1] += shift
+            found[n] = True
     if LOCK_CHIN:
         fp, found["chin"] = lock_chin(vertices, faces, fp, iod)
     if LOCK_JAW:
@@ -466,6 +524,9 @@ def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
     return fp, found
 
 
+#: FPs below the mouth that move with it when the whole mouth follows its lip line (before the jaw
+#: rule runs from the moved corners).
+FOLLOW_MOUTH: tuple[str, ...] = ("chin", "jaw_l", "jaw_r")
 #: Whether the chin rule runs: off, measured worse on the dev faces (median 2.6 -> 3.3 % IOD: the
 #: most anterior point of a flat chin moves with small pitch errors of the frame).
 LOCK_CHIN = False

@@ -10,15 +10,19 @@ IOD = 1.0
 HALF_MOUTH = 0.2  # the synthetic crease runs over |x| < HALF_MOUTH (its corners)
 
 
-def _slit_mesh(open_slit: bool = False):
+def _slit_mesh(open_slit: bool = False, weak: tuple[float, float] | None = None):
     """A height field: a lip bump crossed at y = 0 by a crease over |x| < HALF_MOUTH, which ends
-    sharply there. Rows are dense near the crease (it is ~1 % IOD wide)."""
+    sharply there. Rows are dense near the crease (it is ~1 % IOD wide). ``weak`` (x0, x1): there the
+    crease is only 0.75 of the lip line's depth threshold deep (a coarse mesh's lip line between its
+    vertices)."""
     xs = np.arange(-0.4, 0.4001, 0.004)
     ys = np.unique(np.r_[np.linspace(-0.3, 0.3, 41), np.linspace(-0.03, 0.03, 41)])
     x, y = np.meshgrid(xs, ys)
     z = 0.1 * np.exp(-(x ** 2 + y ** 2) / 0.3 ** 2)
     fade = np.clip((HALF_MOUTH - np.abs(x)) / 0.004 + 0.5, 0.0, 1.0)
     depth = 0.2 if open_slit else 0.03
+    if weak is not None:
+        depth = np.where((x > weak[0]) & (x < weak[1]), 0.75 * F.CREASE_DEPTH_IOD * IOD, depth)
     z = z - depth * fade * np.exp(-(y / 0.005) ** 2)
     v = np.c_[x.ravel(), y.ravel(), z.ravel()]
     n, m = len(ys), len(xs)
@@ -78,6 +82,40 @@ def test_mouth_missed_by_a_lip_height_follows_the_lip_line():
     # error up to 0.03, and the reference's line offset).
     for name, y in (("lip_upper_mid", 0.02), ("lip_lower_mid", -0.02)):
         assert abs(new[fp_index(name), 1] - y) < 0.05 * IOD, (name, new[fp_index(name)])
+
+
+def test_lip_line_goes_on_through_a_weak_stretch():
+    """The crease is too shallow for 0.06 IOD on the left (a coarse mesh's lip line between its
+    vertices): it is followed through, and the left corner is still the crease's true end."""
+    v, f = _slit_mesh(weak=(0.05, 0.11))
+    fp = _fps_near(v, f, np.random.default_rng(3))
+    new, found = F.lock_features(v, f, fp, IOD)
+    assert found["mouth_corner_l"] and found["mouth_corner_r"]
+    for name, sgn in (("mouth_corner_l", 1.0), ("mouth_corner_r", -1.0)):
+        p = new[fp_index(name)]
+        assert abs(p[0] - sgn * HALF_MOUTH) < 0.01 * IOD and abs(p[1]) < 0.01 * IOD, (name, p)
+
+
+def test_mouth_missed_by_two_lip_heights_next_to_the_mesh_border():
+    """A long lower face: the warp put the mouth 0.2 IOD too high, so the search band reaches the
+    mesh's top border (holes count as deep there, a crease as wide as the mesh). The border is not
+    a crease; the mouth, and the chin and jaw below it, move down onto the lip line."""
+    v, f = _slit_mesh()
+    fp0 = _fps_near(v, f, np.random.default_rng(8))
+    fp = fp0.copy()
+    lower = [fp_index(n) for n in F.MOUTH_FPS + F.FOLLOW_MOUTH]
+    fp[[fp_index(n) for n in F.FOLLOW_MOUTH], :2] = [[0.0, -0.15], [0.2, -0.2], [-0.2, -0.2]]
+    fp[lower, 1] += 0.2 * IOD
+    fp = SurfaceLocator(v, f).query(fp)[0]
+    new, found = F.lock_features(v, f, fp, IOD)
+    assert all(found[n] for n in F.MOUTH_FPS + ("chin",)), found
+    for name, sgn in (("mouth_corner_l", 1.0), ("mouth_corner_r", -1.0)):
+        p = new[fp_index(name)]
+        assert abs(p[0] - sgn * HALF_MOUTH) < 0.01 * IOD and abs(p[1]) < 0.01 * IOD, (name, p)
+    # The chin moved down with the mouth (by the same shift: 0.2 less the warp's error and the
+    # reference's line offset).
+    drop = fp[fp_index("chin"), 1] - new[fp_index("chin"), 1]
+    assert 0.15 * IOD < drop < 0.25 * IOD, drop
 
 
 def test_no_crease_keeps_the_warp():
