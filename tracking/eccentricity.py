@@ -35,12 +35,13 @@ SAMPLE_STEP_RADII = 0.2
 
 def dot_samples(
     vertices: np.ndarray, faces: np.ndarray, sites: np.ndarray, radius: float, *, step: float | None = None
-) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """Points of each dot's ink on the rest surface: those of the triangles near each site (the
     centroids of a regular split of each triangle, no coarser than ``step``; default
     :data:`SAMPLE_STEP_RADII` of ``radius``) within ``radius`` of it.
 
-    Returns, per site, (offsets (s, 3) from the site, rig units; areas (s,); unit normals (s, 3)).
+    Returns, per site, (offsets (s, 3) from the site, rig units; areas (s,); unit normals (s, 3);
+    distances (s,) from the site), nearest first.
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -54,7 +55,7 @@ def dot_samples(
     for site in np.asarray(sites, dtype=np.float64):
         near = np.flatnonzero(np.linalg.norm(centroids - site, axis=1) <= radius + longest)
         if len(near) == 0:
-            out.append((np.zeros((1, 3)), np.zeros(1), np.array([[0.0, 0.0, 1.0]])))
+            out.append((np.zeros((1, 3)), np.zeros(1), np.array([[0.0, 0.0, 1.0]]), np.zeros(1)))
             continue
         pts, wts, nrm = [], [], []
         per = np.maximum(np.ceil(longest[near] / (step or SAMPLE_STEP_RADII * radius)).astype(int), 1)
@@ -67,7 +68,10 @@ def dot_samples(
             pts.append(q[inside] - site)
             wts.append(0.5 * double_area[tri][t_idx] / len(u))
             nrm.append(unit[tri][t_idx])
-        out.append((np.vstack(pts), np.concatenate(wts), np.vstack(nrm)))
+        o = np.vstack(pts)
+        dist = np.sqrt((o * o).sum(axis=1))
+        order = np.argsort(dist, kind="stable")  # nearest first: a smaller dot is a prefix
+        out.append((o[order], np.concatenate(wts)[order], np.vstack(nrm)[order], dist[order]))
     return out
 
 
@@ -79,22 +83,59 @@ def _split(steps: int) -> tuple[np.ndarray, np.ndarray]:
     return (a[keep] + 1.0 / 3.0) / steps, (b[keep] + 1.0 / 3.0) / steps
 
 
-def pack_dots(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pack_dots(samples: list[tuple[np.ndarray, ...]], radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each dot's samples (:func:`dot_samples`, possibly of a larger radius) within ``radius`` of its
     site, merged into cells (:func:`_clusters`) and padded into (k, s, 3) offsets, (k, s) weights
     (zero in the padding) and (k, s, 3) normals."""
-    out = []
-    for o, w, n in samples:
-        inside = np.linalg.norm(o, axis=1) <= radius
-        out.append(_clusters(o[inside], w[inside], n[inside], radius) if inside.any() else (np.zeros((1, 3)), np.zeros(1), np.array([[0.0, 0.0, 1.0]])))
-    s = max(len(o[1]) for o in out)
-    offsets = np.zeros((len(out), s, 3))
-    weights = np.zeros((len(out), s))
-    normals = np.zeros((len(out), s, 3))
-    normals[..., 2] = 1.0
-    for k, (o, w, n) in enumerate(out):
-        offsets[k, : len(w)], weights[k, : len(w)], normals[k, : len(w)] = o, w, n
+    k = len(samples)
+    if k == 0:
+        return np.zeros((0, 1, 3)), np.zeros((0, 1)), np.zeros((0, 1, 3))
+    # the samples are nearest first: each dot's within the radius are a prefix
+    ends = [int(np.searchsorted(d, radius, side="right")) for *_, d in samples]
+    o = np.concatenate([a[:e] for (a, *_), e in zip(samples, ends)])
+    w = np.concatenate([b[:e] for (_, b, *_), e in zip(samples, ends)])
+    n = np.concatenate([c[:e] for (_, _, c, _), e in zip(samples, ends)])
+    dot = np.repeat(np.arange(k), ends)
+    cell = _cells(o, w, n, dot, k, radius)
+    n_cells = CLUSTER_RINGS * CLUSTER_SECTORS
+    key = dot * n_cells + cell
+    size = k * n_cells
+    cw = np.bincount(key, w, size)
+    used = (cw > 0).reshape(k, n_cells)
+    mean = np.stack([np.bincount(key, w * o[:, i], size) for i in range(3)], axis=1)
+    nrm = np.stack([np.bincount(key, w * n[:, i], size) for i in range(3)], axis=1)
+    mean = mean / np.where(cw > 0, cw, 1.0)[:, None]
+    nrm = nrm / np.maximum(np.sqrt((nrm * nrm).sum(axis=1)), 1e-300)[:, None]
+    # each dot's used cells, in cell order, at the front of its row; a dot with none gets one
+    # empty sample facing the camera
+    s = max(int(used.sum(axis=1).max()), 1)
+    order = np.argsort(~used, axis=1, kind="stable")[:, :s]
+    take = order + (np.arange(k) * n_cells)[:, None]
+    keep = np.take_along_axis(used, order, axis=1)
+    offsets = np.where(keep[..., None], mean[take], 0.0)
+    weights = np.where(keep, cw[take], 0.0)
+    normals = np.where(keep[..., None], nrm[take], np.array([0.0, 0.0, 1.0]))
     return offsets, weights, normals
+
+
+def _cells(o: np.ndarray, w: np.ndarray, n: np.ndarray, dot: np.ndarray, k: int, radius: float) -> np.ndarray:
+    """(N,) ring-and-sector cell of each sample in its dot's tangent plane (:data:`CLUSTER_RINGS`
+    rings of equal area, :data:`CLUSTER_SECTORS` sectors), the plane normal to the dot's
+    area-weighted mean normal; all dots (``dot`` (N,) of ``k``) at once."""
+    mean_n = np.stack([np.bincount(dot, w * n[:, i], k) for i in range(3)], axis=1)
+    mean_n /= np.maximum(np.sqrt(np.einsum("ij,ij->i", mean_n, mean_n)), 1e-300)[:, None]
+    nx, ny, nz = mean_n.T
+    # n x (0, 1, 0), or n x (1, 0, 0) for a normal near the y axis
+    side = np.abs(ny) < 0.9
+    e1 = np.where(side[:, None], np.column_stack([-nz, np.zeros(k), nx]), np.column_stack([np.zeros(k), nz, -ny]))
+    e1 /= np.maximum(np.sqrt(np.einsum("ij,ij->i", e1, e1)), 1e-300)[:, None]
+    e2 = np.cross(mean_n, e1)
+    counts = np.bincount(dot, minlength=k)
+    u = np.einsum("ij,ij->i", o, np.repeat(e1, counts, axis=0))
+    v = np.einsum("ij,ij->i", o, np.repeat(e2, counts, axis=0))
+    ring = np.minimum((CLUSTER_RINGS * (u**2 + v**2) / radius**2).astype(int), CLUSTER_RINGS - 1)
+    sector = ((np.arctan2(v, u) + np.pi) / (2 * np.pi) * CLUSTER_SECTORS).astype(int) % CLUSTER_SECTORS
+    return ring * CLUSTER_SECTORS + sector
 
 
 #: Each dot's samples are merged into this many rings of equal area and sectors (their area-weighted
@@ -222,32 +263,43 @@ def _anisotropy(cov: np.ndarray, normalise: bool = True) -> np.ndarray:
 def dot_covariances(channel: np.ndarray, centers: np.ndarray, radius_px: np.ndarray, threshold: float = 0.25) -> np.ndarray:
     """(n, 2, 2) darkness-weighted second moments of the dots at ``centers`` (pixels; x right, y down),
     less the pixel's own (1/12), in a window of twice each radius; NaN where the window leaves the image.
-    Background: the window border's median; weights: darkness below it less ``threshold`` of the peak."""
+    Background: the window border's median; weights: darkness below it less ``threshold`` of the peak.
+    Dots of one window size are measured together (their windows tiled into one image for one
+    ``cv2.connectedComponents``)."""
     h, w = channel.shape
+    centers = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
+    radius = np.broadcast_to(np.atleast_1d(np.asarray(radius_px, dtype=np.float64)), (len(centers),))
     out = np.full((len(centers), 2, 2), np.nan)
-    for k, (c, r) in enumerate(zip(np.asarray(centers, dtype=np.float64), np.atleast_1d(radius_px))):
-        half = int(np.ceil(2.0 * r)) + 2
-        x, y = int(round(c[0])), int(round(c[1]))
-        if x - half < 0 or y - half < 0 or x + half >= w or y + half >= h:
-            continue
-        win = channel[y - half : y + half + 1, x - half : x + half + 1].astype(np.float64)
-        border = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
-        dark = np.median(border) - win
-        peak = dark.max()
-        if peak <= 0:
-            continue
-        wts = np.maximum(dark - threshold * peak, 0.0)
+    if len(centers) == 0:
+        return out
+    halves = np.ceil(2.0 * radius).astype(int) + 2
+    xy = np.round(centers).astype(int)
+    inside = (xy[:, 0] - halves >= 0) & (xy[:, 1] - halves >= 0) & (xy[:, 0] + halves < w) & (xy[:, 1] + halves < h)
+    for half in np.unique(halves[inside]):
+        which = np.flatnonzero(inside & (halves == half))
+        side = 2 * half + 1
+        windows = np.lib.stride_tricks.sliding_window_view(channel, (side, side))[xy[which, 1] - half, xy[which, 0] - half]
+        win = windows.astype(np.float64)  # (k, side, side)
+        border = np.concatenate([win[:, 0], win[:, -1], win[:, 1:-1, 0], win[:, 1:-1, -1]], axis=1)
+        dark = np.median(border, axis=1)[:, None, None] - win
+        peak = dark.reshape(len(which), -1).max(axis=1)
+        wts = np.maximum(dark - threshold * peak[:, None, None], 0.0)
         # only the blob under the centre: a neighbouring crease or dot in the window is not this dot
-        n, labels = cv2.connectedComponents((wts > 0).astype(np.uint8), connectivity=8)
-        lab = labels[half, half]
-        if lab == 0:
-            continue
-        wts = np.where(labels == lab, wts, 0.0)
-        ys, xs = np.mgrid[-half : half + 1, -half : half + 1]
-        sw = wts.sum()
-        mx, my = (wts * xs).sum() / sw, (wts * ys).sum() / sw
-        cxx = (wts * (xs - mx) ** 2).sum() / sw
-        cyy = (wts * (ys - my) ** 2).sum() / sw
-        cxy = (wts * (xs - mx) * (ys - my)).sum() / sw
-        out[k] = [[cxx, cxy], [cxy, cyy]]
+        tiles = np.zeros((len(which), side + 1, side), np.uint8)
+        tiles[:, :side] = wts > 0
+        _, labels = cv2.connectedComponents(tiles.reshape(-1, side), connectivity=8, ltype=cv2.CV_32S)
+        labels = labels.reshape(len(which), side + 1, side)[:, :side]
+        lab = labels[:, half, half]
+        wts = np.where((labels == lab[:, None, None]) & (lab > 0)[:, None, None], wts, 0.0)
+        ok = (peak > 0) & (lab > 0)
+        ys, xs = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float64)
+        sw = np.where(ok, wts.sum(axis=(1, 2)), 1.0)
+        mx = np.einsum("kij,ij->k", wts, xs) / sw
+        my = np.einsum("kij,ij->k", wts, ys) / sw
+        dx, dy = xs[None] - mx[:, None, None], ys[None] - my[:, None, None]
+        cxx = np.einsum("kij,kij->k", wts, dx * dx) / sw
+        cyy = np.einsum("kij,kij->k", wts, dy * dy) / sw
+        cxy = np.einsum("kij,kij->k", wts, dx * dy) / sw
+        cov = np.stack([np.stack([cxx, cxy], -1), np.stack([cxy, cyy], -1)], -2)
+        out[which[ok]] = cov[ok]
     return out

@@ -19,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist
 
 from rigging.errors import EasyrigError
 from rigging.rig import FP_NAMES, fp_index
@@ -138,7 +139,7 @@ def detect_markers(
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     tophat = cv2.morphologyEx(channel, cv2.MORPH_BLACKHAT, kernel)
     # half the level of the darkest dots: cuts dots apart from fainter lines (brows, lids) they touch
-    level = max(min_contrast, DETECT_LEVEL * float(np.percentile(tophat, 99.7)))
+    level = max(min_contrast, DETECT_LEVEL * _percentile_u8(tophat, 99.7))
     binary = (tophat >= level).astype(np.uint8)
     if mask is not None:
         binary &= np.asarray(mask, dtype=bool).astype(np.uint8)
@@ -172,6 +173,22 @@ def detect_markers(
     return Detections(centers[ok], radius[ids - 1][ok], contrast[ok])
 
 
+def _percentile_u8(image: np.ndarray, q: float) -> float:
+    """``np.percentile(image, q)`` (linear interpolation, numpy's formula) of a uint8 image, from its
+    histogram: no sort of the frame's pixels."""
+    if image.size >= 1 << 24:  # beyond float32 counts' exact range
+        return float(np.percentile(image, q))
+    hist = cv2.calcHist([np.ascontiguousarray(image)], [0], None, [256], [0, 256]).ravel()
+    cum = np.cumsum(hist.astype(np.int64))
+    n = image.size
+    rank = q / 100.0 * (n - 1)
+    lo = int(np.floor(rank))
+    a = float(np.searchsorted(cum, lo, side="right"))
+    b = float(np.searchsorted(cum, min(lo + 1, n - 1), side="right"))
+    t = rank - lo
+    return b - (b - a) * (1.0 - t) if t >= 0.5 else a + (b - a) * t
+
+
 def blob_shapes(tophat: np.ndarray, labels: np.ndarray, stats: np.ndarray, ids: np.ndarray) -> np.ndarray:
     """(k, 6) per connected component ``ids`` (of ``cv2.connectedComponentsWithStats``): peak of
     ``tophat``, semi-axes a >= b of its moment ellipse (each pixel a unit square, so a one-pixel
@@ -181,7 +198,10 @@ def blob_shapes(tophat: np.ndarray, labels: np.ndarray, stats: np.ndarray, ids: 
     ids = np.asarray(ids, dtype=np.int64)
     if len(ids) == 0:
         return np.zeros((0, 6))
-    ys, xs = np.nonzero(labels)
+    # the pixels of the blobs asked for only (a frame's labels hold many more)
+    wanted = np.zeros(int(stats.shape[0]), bool)
+    wanted[ids] = True
+    ys, xs = np.nonzero(wanted[labels])
     lab = labels[ys, xs]
     n = int(stats.shape[0])
     vals = tophat[ys, xs].astype(np.float64)
@@ -218,17 +238,19 @@ def _window(radius_px: float) -> int:
 def _window_geometry(half: int) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray]:
     """The refinement window of half-size ``half``.
 
-    Returns the (k,) pixel offsets dx, dy of the disc of radius ``half - 1`` followed by the square's
-    border, the number of disc pixels, the border's (nb, 3) design matrix for the background
-    plane (level, x slope, y slope), and its rows' outer products (nb, 9).
+    Returns the (k,) pixel offsets dx, dy of the disc of radius ``half - 1`` (in order of distance
+    from the centre) followed by the square's border, the number of disc pixels, the border's
+    (nb, 3) design matrix for the background plane (level, x slope, y slope), and its rows' outer
+    products (nb, 9).
     """
     offs = np.arange(-half, half + 1)
     dy, dx = (a.ravel() for a in np.meshgrid(offs, offs, indexing="ij"))
-    disc = dx**2 + dy**2 <= (half - 1) ** 2
+    disc = np.flatnonzero(dx**2 + dy**2 <= (half - 1) ** 2)
+    disc = disc[np.argsort(dx[disc] ** 2 + dy[disc] ** 2, kind="stable")]
     border = (np.abs(dx) == half) | (np.abs(dy) == half)
     ox = np.concatenate([dx[disc], dx[border]]).astype(np.float32)
     oy = np.concatenate([dy[disc], dy[border]]).astype(np.float32)
-    nd = int(disc.sum())
+    nd = len(disc)
     design = np.column_stack([np.ones(border.sum()), dx[border], dy[border]]).astype(np.float32)
     return ox, oy, nd, design, (design[:, :, None] * design[:, None, :]).reshape(-1, 9)
 
@@ -252,11 +274,13 @@ def _disc_basis(half: int) -> tuple[np.ndarray, np.ndarray]:
 def _blob_geometry(half: int) -> tuple[np.ndarray, np.ndarray, int]:
     """For the refinement window of half-size ``half``: each disc pixel's flat index in a tile of
     ``(2 half + 2) x (2 half + 1)`` pixels (the window plus one empty row, so tiles stacked in one
-    image do not touch), the disc pixels in order of distance from the centre, and the tile size."""
+    image do not touch), the disc pixels in order of distance from the centre (None: they are),
+    and the tile size."""
     ox, oy, nd = _window_geometry(half)[:3]
     side = 2 * half + 1
     flat = ((oy[:nd] + half) * side + ox[:nd] + half).astype(np.int64)
-    order = np.argsort(ox[:nd] ** 2 + oy[:nd] ** 2, kind="stable")
+    d2 = ox[:nd] ** 2 + oy[:nd] ** 2
+    order = None if np.all(np.diff(d2) >= 0) else np.argsort(d2, kind="stable")  # None: in order already
     return flat, order, (side + 1) * side
 
 
@@ -280,8 +304,16 @@ def _centre_blobs(mask: np.ndarray, half: int, forbid: np.ndarray | None = None)
         mask = mask & (image[:, flat] > 0)
     _, labels = cv2.connectedComponents(image.reshape(-1, side), connectivity=8, ltype=cv2.CV_32S)
     labels = labels.reshape(m, tile)[:, flat]
-    seed = order[np.argmax(mask[:, order], axis=1)]
+    seed = order[np.argmax(mask[:, order], axis=1)] if order is not None else np.argmax(mask, axis=1)
     return (labels == labels[np.arange(m), seed][:, None]) & mask
+
+
+@functools.lru_cache(maxsize=16)
+def _border_pinv(half: int) -> np.ndarray:
+    """(3, nb) float32 pseudo-inverse of the refinement window's border design matrix: the
+    background plane (level, x slope, y slope) of a window from all its border pixels."""
+    design = _window_geometry(half)[3].astype(np.float64)
+    return np.linalg.solve(design.T @ design, design.T).astype(np.float32)
 
 
 def _solve_sym3(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -339,13 +371,18 @@ def refine_markers(
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     n = len(pts)
-    half = _window(float(np.max(radius_px)) if np.size(radius_px) else 1.0)
+    half_r = float(np.max(radius_px)) if np.size(radius_px) else 1.0
+    half = _window(half_r)
     ox, oy, nd, design, outer = _window_geometry(half)
     nb = len(design)
     h, w = channel.shape
     flat_img = channel.reshape(-1)
     lin = _window_offsets(half, w)
     offs, basis = _disc_basis(half)
+    pinv = _border_pinv(half)
+    dxd, dyd = basis[1], basis[2]
+    # the disc's pixels within the dot's radius and 2 px of the centre (they come first)
+    inner = int(np.searchsorted((offs**2).sum(axis=1), (half_r + 2.0) ** 2, side="right"))
     centers = np.full((n, 2), np.nan)
     contrast = np.zeros(n)
     area = np.zeros(n)
@@ -356,29 +393,44 @@ def refine_markers(
         if len(todo) == 0:
             break
         c = ci[todo]
-        vals = flat_img[(c[:, 1] * w + c[:, 0])[:, None] + lin].astype(np.float32)
+        vals = np.take(flat_img, (c[:, 1] * w + c[:, 0])[:, None] + lin).astype(np.float32)
         bvals = vals[:, nd:]
         med = np.partition(bvals, nb // 2, axis=1)[:, nb // 2 : nb // 2 + 1]
-        bw = (bvals >= med - BORDER_OUTLIER * (med - vals.min(axis=1, keepdims=True))).astype(np.float32)
+        inlier = bvals >= med - BORDER_OUTLIER * (med - vals.min(axis=1, keepdims=True))
         # weighted least squares by einsum, not @: tiny products through a multi-threaded BLAS
-        # cost milliseconds on a busy machine; the 3 x 3 normal equations solved in closed form
-        coef = _solve_sym3(np.einsum("mb,bk->mk", bw, outer), np.einsum("mb,bi->mi", bw * bvals, design))
-        dxd, dyd = basis[1], basis[2]
+        # cost milliseconds on a busy machine. A window whose whole border is background (most)
+        # takes the plane from the border's fixed pseudo-inverse; the others solve their 3 x 3
+        # normal equations in closed form
+        whole = inlier.all(axis=1)
+        coef = np.einsum("mb,kb->mk", bvals, pinv)
+        if not whole.all():
+            part = np.flatnonzero(~whole)
+            bw = inlier[part].astype(np.float32)
+            normal = np.einsum("mb,bk->mk", bw, outer).reshape(-1, 3, 3).astype(np.float64)
+            rhs = np.einsum("mb,bi->mi", bw * bvals[part], design).astype(np.float64)
+            coef[part] = np.linalg.solve(normal, rhs[:, :, None])[:, :, 0]
         dark = coef[:, :1] + coef[:, 1:2] * dxd + coef[:, 2:3] * dyd - vals[:, :nd]
         if near is not None:
             rel = (near[todo] - c[:, None, :]).astype(np.float32)  # (m, k, 2)
             half_sq = 0.5 * (rel**2).sum(-1)
-            for j in range(rel.shape[1]):
-                # pixel p is nearer to other o than to the centre when p . o > |o|^2 / 2
-                dark[dxd * rel[:, j, :1] + dyd * rel[:, j, 1:] > half_sq[:, j : j + 1]] = 0.0
+            # pixel p is nearer to other o than to the centre when p . o > |o|^2 / 2
+            nearer = rel[:, 0, :1] * dxd + rel[:, 0, 1:] * dyd > half_sq[:, :1]
+            for j in range(1, rel.shape[1]):
+                nearer |= rel[:, j, :1] * dxd + rel[:, j, 1:] * dyd > half_sq[:, j : j + 1]
+            dark = np.where(nearer, np.float32(0.0), dark)
         peak = dark.max(axis=1)
         wts = np.maximum(dark - CENTROID_THRESHOLD * peak[:, None], 0.0)
         # only the dark blob under the window's centre: a crease, a shadow or the face's silhouette
         # beside the dot, apart from it, would pull the centroid toward itself
         above = wts > 0
-        blob = _centre_blobs(above, half)
+        # (dark pixels within the (largest) dot radius and 2 px of the centre are the dot's, or
+        # touch it: only windows dark farther out need the blob test)
+        far = np.flatnonzero(above[:, inner:].any(axis=1))
+        blob = above.copy()
+        if len(far):
+            blob[far] = _centre_blobs(above[far], half)
         apart = above & ~blob
-        if apart.any():
+        if len(far) and apart.any():
             own = np.where(blob, dark, 0.0).max(axis=1)
             # the blob apart from the dot was darker: the dot's rim lies below that level, and the
             # dot is the blob at the centre at its own level, kept a pixel away from the other
@@ -394,10 +446,10 @@ def refine_markers(
         # row by row (einsum), not a matrix product, whose sums depend on the batch: a dot's
         # centre must depend on its window alone
         sw = np.where(good, sw, 1.0)
-        cxy = c + np.column_stack([np.einsum("mp,p->m", wts, dxd), np.einsum("mp,p->m", wts, dyd)]).astype(np.float64) / sw[:, None]
+        cxy = c + np.einsum("mp,cp->mc", wts, basis[1:]).astype(np.float64) / sw[:, None]
         centers[todo] = np.where(good[:, None], cxy, np.nan)
         contrast[todo] = np.where(good, peak, 0.0)
-        area[todo] = np.where(good, np.count_nonzero(wts, axis=1), 0.0)
+        area[todo] = np.where(good, (wts > 0).sum(axis=1), 0.0)
         if it == iterations - 1:
             break
         new_ci = np.round(np.where(good[:, None], cxy, c)).astype(np.int64)
@@ -478,6 +530,13 @@ def _layout_iod(layout2d: np.ndarray) -> float:
     return float(np.linalg.norm(layout2d[fp_index("eye_outer_l")] - layout2d[fp_index("eye_outer_r")]))
 
 
+def _sorted_median(a: np.ndarray) -> float:
+    """``np.median`` of a small 1-D array, without its overhead."""
+    s = np.sort(a)
+    k = len(s) // 2
+    return float(s[k] if len(s) % 2 else 0.5 * (s[k - 1] + s[k]))
+
+
 def assign_markers(
     points: np.ndarray,
     fp_positions: np.ndarray,
@@ -517,10 +576,10 @@ def assign_markers(
             sim = Similarity2D(sim.scale, sim.rotation, pts.mean(0) - sim.apply(layout.mean(0)[None])[0])
             for _ in range(iterations):
                 placed = sim.apply(layout)
-                cost = np.linalg.norm(pts[:, None] - placed[None], axis=2)
+                cost = cdist(pts, placed)
                 rows, cols = linear_sum_assignment(cost)
                 d = cost[rows, cols] / (sim.scale * iod_layout)
-                inl = d <= max(np.median(d) * 3.0, max_residual_iod)
+                inl = d <= max(_sorted_median(d) * 3.0, max_residual_iod)
                 if inl.sum() < 3:
                     break
                 new = fit_similarity(layout[cols[inl]], pts[rows[inl]])
@@ -529,7 +588,7 @@ def assign_markers(
                     break
                 sim = new
             placed = sim.apply(layout)
-            cost = np.linalg.norm(pts[:, None] - placed[None], axis=2)
+            cost = cdist(pts, placed)
             rows, cols = linear_sum_assignment(cost)
             d = cost[rows, cols] / (sim.scale * iod_layout)
             score = float(np.minimum(d, max_residual_iod).sum())

@@ -149,7 +149,7 @@ class FileSource(VideoSource):
                     if image.ndim != 2:
                         image = cv2.cvtColor(_as_bgr(image), cv2.COLOR_BGR2GRAY)
                     elif self._luma is not _IDENTITY_LUT:  # full-range luma needs no table
-                        image = cv2.LUT(image, self._luma)
+                        image = self._map_luma(image)
                     return Frame(index, index / self.fps, image)
                 return Frame(index, index / self.fps, _as_bgr(image))
             bad += 1
@@ -203,6 +203,18 @@ class FileSource(VideoSource):
         self._cap = raw
         self._raw = True
         self._luma = _LUMA_LUTS[best[1]]
+        self._map_luma = _luma_mapper(self._luma)
+
+
+def _luma_mapper(lut: np.ndarray):
+    """A function mapping a luma plane through ``lut``: the limited-range stretch as one saturating
+    multiply-add (``cv2.addWeighted``, twice as fast as ``cv2.LUT`` at 640 x 480) where it gives the
+    table's every value exactly, else the table."""
+    ramp = np.arange(256, dtype=np.uint8)[None]
+    alpha, beta = 255.0 / 219.0, -16.0 * 255.0 / 219.0
+    if np.array_equal(cv2.addWeighted(ramp, alpha, ramp, 0.0, beta)[0], lut):
+        return lambda image: cv2.addWeighted(image, alpha, image, 0.0, beta)
+    return lambda image: cv2.LUT(image, lut)
 
 
 def _read_quietly(cap: cv2.VideoCapture) -> tuple[bool, np.ndarray | None]:

@@ -413,7 +413,7 @@ class FaceTracker:
             snap = np.linalg.norm(refined - moved, axis=1)
             # the light on the face: the dots' median darkness against their neutral one
             lit = ok & (contrast > 0)
-            self._light = float(np.median(contrast[lit] / perf.contrast[idx[lit]])) if lit.sum() >= 3 else 1.0
+            self._light = float(_median(contrast[lit] / perf.contrast[idx[lit]])) if lit.sum() >= 3 else 1.0
             good = ok & self._dot_ok(idx, contrast, area) & (snap <= cfg.max_snap_px)
             good &= self._coherent(refined - pos[idx], good)
             pos[idx[good]] = refined[good]
@@ -531,8 +531,9 @@ class FaceTracker:
         marker that leaps alone has slid onto an occluder's edge or a neighbour's dot)."""
         if good.sum() < 3:
             return np.ones(len(step), bool)
-        median = np.median(step[good], axis=0)
-        return np.linalg.norm(step - median, axis=1) <= self.config.max_jump_iod * self._performer.iod_px
+        dev = step - _median(step[good])
+        limit = self.config.max_jump_iod * self._performer.iod_px
+        return np.einsum("ij,ij->i", dev, dev) <= limit * limit
 
     def _dot_ok(self, idx: np.ndarray, contrast: np.ndarray, area: np.ndarray) -> np.ndarray:
         perf, cfg = self._performer, self.config
@@ -775,6 +776,13 @@ def _nearest_others(points: np.ndarray) -> np.ndarray:
     k = min(NEAREST_OTHERS, max(len(points) - 1, 0))
     near = np.argsort(d, axis=1)[:, :k]
     return near if k == NEAREST_OTHERS else np.hstack([near, np.repeat(np.arange(len(points))[:, None], NEAREST_OTHERS - k, 1)])
+
+
+def _median(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=0)`` of a small array, without its overhead (a tenth of the time)."""
+    s = np.sort(a, axis=0)
+    k = len(s) // 2
+    return s[k] if len(s) % 2 else 0.5 * (s[k - 1] + s[k])
 
 
 def _min_gap(points: np.ndarray) -> float:
