@@ -76,6 +76,13 @@ LIP_LINE_PAD_IOD = 0.08
 #: the lip its surface faces from. Measured on 104 other dev targets (8 seeds x 13 variants): lip
 #: bleed 331 (geodesics) -> 191 (line) -> 175 (line and normals).
 LIP_CONTACT_NY = 0.7
+#: At the lip line itself (within this height, IOD) the surface's facing decides even where the
+#: geodesics do (any |ny| > 0.3): a remesher welds touching lips there, so paths cross the slit.
+#: Measured on 80 dev targets (20 seeds x base, decimated, re-tessellated, face mask): lip bleed
+#: 96 -> 81 (decimated 59 -> 47; at base and face-mask vertices there the facing is always right);
+#: on 240 fresh targets (40 seeds x 6 variants) 238 -> 212, FPs unchanged.
+LIP_SLIT_DY_IOD = 0.015
+LIP_SLIT_NY = 0.3
 #: The geodesic search covers the target vertices within this distance (IOD) of the lip FPs.
 LIP_REGION_IOD = 0.6
 
@@ -152,7 +159,8 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
     the lip on its side of the line instead of the side holding more weight (beyond the paper).
     With ``normals`` (the target's unit vertex normals, (n, 3)) too, such a vertex on a surface
     facing up or down (:data:`LIP_CONTACT_NY`) is on the lower or the upper lip: inside the slit
-    the lips' contact surfaces face each other.
+    the lips' contact surfaces face each other; at the line itself (:data:`LIP_SLIT_DY_IOD`) the
+    facing decides even where the geodesics do (a remesher's welded lips).
 
     Returns the corrected dense weights and the number of vertices changed.
     """
@@ -186,6 +194,9 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
             ny = np.asarray(normals)[vertex_of[touched], 1]
             contact = by_line & (np.abs(ny) > LIP_CONTACT_NY)
             upper = np.where(contact, ny < 0, upper)
+            inspan = (x >= lip_line[0, 0] - pad) & (x <= lip_line[-1, 0] + pad)
+            slit = inspan & (np.abs(dy) < LIP_SLIT_DY_IOD * iod) & (np.abs(ny) > LIP_SLIT_NY)
+            upper = np.where(slit, ny < 0, upper)
     before = w.copy()
     wu_new = np.where(upper[:, None], w[:, _UPPER] + w[:, _LOWER], 0.0)
     wl_new = np.where(upper[:, None], 0.0, w[:, _UPPER] + w[:, _LOWER])

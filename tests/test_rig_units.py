@@ -224,6 +224,28 @@ def test_lip_line_decides_where_the_geodesics_cannot():
     assert out[undecided][:, up].sum() == 0.0 and out[undecided][:, lo].sum() > 0.0
 
 
+def test_surface_facing_decides_at_the_lip_line_over_the_geodesics():
+    """Welded lips again, the row just above the lip line facing up (the lower lip's top surface a
+    remesher joined to the upper lip): the geodesics put it on the upper lip, its facing on the
+    lower; at the line the facing wins. Away from the line the geodesics still decide."""
+    from rigging.weights import LIP_SLIT_DY_IOD, resolve_lip_conflicts
+
+    v, f, fp = _mouth_grid(slit_half_width=0.0)
+    up, lo, d = _random_lip_weights(len(v), seed=11)
+    line = np.array([[-0.8, 0.012], [0.0, 0.012], [0.8, 0.012]])
+    row = np.flatnonzero(np.isclose(v[:, 1], 0.025) & (np.abs(v[:, 0]) < 0.6))
+    assert len(row) > 10 and np.abs(v[row, 1] - 0.012).max() < LIP_SLIT_DY_IOD
+    higher = np.flatnonzero(np.isclose(v[:, 1], v[v[:, 1] > 0.03, 1].min()) & (np.abs(v[:, 0]) < 0.6))
+    normals = np.tile([0.0, -0.3, 0.954], (len(v), 1))
+    normals[np.r_[row, higher]] = [0.0, 0.9, 0.436]
+    geo, _ = resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0)
+    assert geo[row][:, lo].sum() == 0.0  # the geodesics: upper lip
+    out, _ = resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0, lip_line=line, normals=normals)
+    assert out[row][:, up].sum() == 0.0 and out[row][:, lo].sum() > 0.0
+    # The next row up faces up too, but lies beyond LIP_SLIT_DY_IOD: the geodesics keep it.
+    assert out[higher][:, lo].sum() == 0.0 and out[higher][:, up].sum() > 0.0
+
+
 def test_transfer_weights_keeps_outside_on_head_and_subset_rows_only():
     from rigging.weights import transfer_weights
 
