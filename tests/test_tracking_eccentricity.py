@@ -72,3 +72,51 @@ def test_flat_dot_face_on_the_reference_rig_gets_no_correction():
     assert tracker._eccentricity is None and tracker._eccentricity_gain == 0.0
     err = np.linalg.norm(np.array([r.markers for r in results]) - np.array([f.markers for f in frames]), axis=2)
     assert np.nanmean(err) < 0.1
+
+
+def _flat_grid(half_width, step):
+    """A flat square mesh in the z = 0 plane, facing +Z: (v, 3) vertices and (f, 3) faces."""
+    xs = np.arange(-half_width, half_width + step / 2, step)
+    n = len(xs)
+    gx, gy = np.meshgrid(xs, xs, indexing="xy")
+    v = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    faces = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
+    return v, faces
+
+
+def _stretched_disc_shift(r, lift, weight, n=801):
+    """y shift of the centroid of a disc of radius r about the origin, its skin moved up by
+    ``lift * weight(x, y)``, weighted by the area the stretch gives it, from its centre's image."""
+    t = np.linspace(-r, r, n)
+    x, y = np.meshgrid(t, t)
+    inside = x**2 + y**2 <= r**2
+    h = 1e-6
+    jac = 1.0 + lift * (weight(x, y + h) - weight(x, y - h)) / (2 * h)  # d(y + u) / dy
+    moved = y + lift * weight(x, y)
+    return float((moved * jac)[inside].sum() / jac[inside].sum() - lift * weight(0.0, 0.0))
+
+
+def test_a_dot_on_unevenly_stretched_skin_is_seen_off_centre_as_integration_says():
+    """An expression that stretches the skin under a dot unevenly (a lid closing) moves its image's
+    centroid off the image of its centre (:class:`DotSkin`); a shift or an even stretch does not."""
+    from tracking.eccentricity import DotSkin
+
+    r, lift = 0.1, 0.05
+    v, f = _flat_grid(3 * r, r / 20)
+    site = np.array([[0.0, 0.0, 0.0]])
+    samples = dot_samples(v, f, site, 1.5 * r, step=r / 40)
+    for weight, uneven in ((lambda x, y: (y / r) ** 2, True), (lambda x, y: 0.5 + 0.0 * x, False), (lambda x, y: 0.5 + y / (4 * r), False)):
+        skin = weight(v[:, 0], v[:, 1])[:, None]
+        ecc = DotEccentricity(*pack_dots(samples, r), site, unit=1.0, distance=math.inf, offset=np.zeros(2), iod_px=100.0,
+                              skin=DotSkin(samples, r, v, f, skin))
+        got = ecc.offsets_px(HeadPose(), fp_offsets=np.array([[0.0, lift, 0.0]]))[0] / 100.0
+        want = _stretched_disc_shift(r, lift, weight)
+        assert abs(got[0]) < 1e-4
+        assert abs(-got[1] - want) <= 0.05 * abs(want) + 2e-4, (got, want)  # image y is down
+        if uneven:
+            assert want > 0.1 * lift  # a clear shift, which a rigid dot model would not see
+        else:
+            assert abs(want) < 1e-3 * r
+        assert np.allclose(ecc.offsets_px(HeadPose(), fp_offsets=np.zeros((1, 3))), 0.0, atol=1e-6)

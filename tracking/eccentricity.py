@@ -14,6 +14,12 @@ renderer paints it), turns the samples with the head pose, projects them with th
 camera, and takes the centroid of their image (each sample weighted by its projected area) minus
 the image of the site. The tracker subtracts it from the measured centroid.
 
+:class:`DotSkin` does the same for the skin as the expression moves it: a dot on skin stretched
+unevenly (the upper lid as it closes, a lip pulled) is no longer a disc but a teardrop, whose
+centroid lies off its centre by a pixel or two. The dot's ink is the pieces of the rest triangles
+its disc covers, skinned by the target's FP joints (translations by the tracked FP offsets); the
+tracker predicts the centroid offset of that deformed dot.
+
 The prediction holds only as far as the performer's skin under each dot is shaped like the
 target's. :meth:`DotEccentricity.agreement` checks that on the neutral frame: the dots'
 measured elongation (second moments) against the predicted one; the tracker scales the
@@ -41,7 +47,7 @@ def dot_samples(
     :data:`SAMPLE_STEP_RADII` of ``radius``) within ``radius`` of it.
 
     Returns, per site, (offsets (s, 3) from the site, rig units; areas (s,); unit normals (s, 3);
-    distances (s,) from the site), nearest first.
+    distances (s,) from the site; triangles (s,); barycentric (u, w) (s, 2) in them), nearest first.
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -55,23 +61,26 @@ def dot_samples(
     for site in np.asarray(sites, dtype=np.float64):
         near = np.flatnonzero(np.linalg.norm(centroids - site, axis=1) <= radius + longest)
         if len(near) == 0:
-            out.append((np.zeros((1, 3)), np.zeros(1), np.array([[0.0, 0.0, 1.0]]), np.zeros(1)))
+            out.append((np.zeros((1, 3)), np.zeros(1), np.array([[0.0, 0.0, 1.0]]), np.zeros(1), np.full(1, -1), np.zeros((1, 2))))
             continue
-        pts, wts, nrm = [], [], []
+        pts, wts, nrm, tris, uws = [], [], [], [], []
         per = np.maximum(np.ceil(longest[near] / (step or SAMPLE_STEP_RADII * radius)).astype(int), 1)
         for steps in np.unique(per):  # triangles split alike, together
             tri = near[per == steps]
             u, w = _split(int(steps))
             q = p0[tri, None] + u[None, :, None] * (p1 - p0)[tri, None] + w[None, :, None] * (p2 - p0)[tri, None]
             inside = ((q - site) ** 2).sum(axis=2) <= radius**2  # (t, g)
-            t_idx = np.nonzero(inside)[0]
+            t_idx, g_idx = np.nonzero(inside)
             pts.append(q[inside] - site)
             wts.append(0.5 * double_area[tri][t_idx] / len(u))
             nrm.append(unit[tri][t_idx])
+            tris.append(tri[t_idx])
+            uws.append(np.column_stack([u[g_idx], w[g_idx]]))
         o = np.vstack(pts)
         dist = np.sqrt((o * o).sum(axis=1))
         order = np.argsort(dist, kind="stable")  # nearest first: a smaller dot is a prefix
-        out.append((o[order], np.concatenate(wts)[order], np.vstack(nrm)[order], dist[order]))
+        out.append((o[order], np.concatenate(wts)[order], np.vstack(nrm)[order], dist[order],
+                    np.concatenate(tris)[order], np.vstack(uws)[order]))
     return out
 
 
@@ -91,10 +100,10 @@ def pack_dots(samples: list[tuple[np.ndarray, ...]], radius: float) -> tuple[np.
     if k == 0:
         return np.zeros((0, 1, 3)), np.zeros((0, 1)), np.zeros((0, 1, 3))
     # the samples are nearest first: each dot's within the radius are a prefix
-    ends = [int(np.searchsorted(d, radius, side="right")) for *_, d in samples]
+    ends = [int(np.searchsorted(smp[3], radius, side="right")) for smp in samples]
     o = np.concatenate([a[:e] for (a, *_), e in zip(samples, ends)])
     w = np.concatenate([b[:e] for (_, b, *_), e in zip(samples, ends)])
-    n = np.concatenate([c[:e] for (_, _, c, _), e in zip(samples, ends)])
+    n = np.concatenate([c[:e] for (_, _, c, *_), e in zip(samples, ends)])
     dot = np.repeat(np.arange(k), ends)
     cell = _cells(o, w, n, dot, k, radius)
     n_cells = CLUSTER_RINGS * CLUSTER_SECTORS
@@ -168,6 +177,112 @@ def _clusters(offsets: np.ndarray, weights: np.ndarray, normals: np.ndarray, rad
     return mean, w[used], nrm
 
 
+class DotSkin:
+    """The marker dots' ink on the target's skin as its expression moves it: each dot as the pieces
+    of the rest triangles its disc covers (area, centroid), skinned as the GPU skins the mesh with
+    the FP joints translated by their offsets (``v' = v + sum_j w_j offset_j``; linear, so each
+    piece's centroid moves as its triangle's corners do).
+
+    Parameters
+    ----------
+    samples
+        :func:`dot_samples` of the markers' sites (with their triangles).
+    radius : float
+        The dots' radius, rig units.
+    vertices, faces
+        The target's rest mesh.
+    skin : (n, j) float64
+        Each vertex's weight of each FP joint (:func:`fp_skin_weights`).
+    """
+
+    def __init__(self, samples, radius: float, vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray) -> None:
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces, dtype=np.int64)
+        k = len(samples)
+        pieces = []
+        for offsets, areas, _, dist, tris, uw in samples:
+            e = max(int(np.searchsorted(dist, radius, side="right")), 1)
+            t, a, b = tris[:e], areas[:e], uw[:e]
+            if t[0] < 0:  # a dot with no skin under it
+                pieces.append((np.zeros(1, np.int64), np.zeros(1), np.array([[1.0, 0.0, 0.0]]), 0, np.array([1.0, 0.0, 0.0])))
+                continue
+            tri, inv = np.unique(t, return_inverse=True)
+            area = np.bincount(inv, a, len(tri))
+            cnt = np.bincount(inv, minlength=len(tri)).astype(np.float64)
+            bu, bw = np.bincount(inv, b[:, 0], len(tri)) / cnt, np.bincount(inv, b[:, 1], len(tri)) / cnt
+            bary = np.column_stack([1.0 - bu - bw, bu, bw])
+            # the site: in the triangle of the sample nearest it, by its barycentric coordinates
+            t0 = int(t[0])
+            p0, p1, p2 = v[f[t0]]
+            site = p0 + uw[0, 0] * (p1 - p0) + uw[0, 1] * (p2 - p0) - offsets[0]
+            uv = np.linalg.lstsq(np.column_stack([p1 - p0, p2 - p0]), site - p0, rcond=None)[0]
+            pieces.append((tri, area, bary, t0, np.array([1.0 - uv.sum(), uv[0], uv[1]])))
+        s = max(len(p[0]) for p in pieces)
+        tri = np.zeros((k, s), np.int64)
+        self.area = np.zeros((k, s))
+        self.bary = np.zeros((k, s, 3))
+        self.bary[..., 0] = 1.0
+        for i, (t, a, b, _, _) in enumerate(pieces):
+            tri[i, : len(t)], self.area[i, : len(t)], self.bary[i, : len(t)] = t, a, b
+        site_tri = np.array([p[3] for p in pieces])
+        self.site_bary = np.array([p[4] for p in pieces])
+        used, index = np.unique(np.concatenate([f[tri].ravel(), f[site_tri].ravel()]), return_inverse=True)
+        self.corners = index[: tri.size * 3].reshape(k, s, 3)
+        self.site_corners = index[tri.size * 3 :].reshape(k, 3)
+        self.rest = v[used]
+        self.weights = np.asarray(skin, dtype=np.float64)[used]
+        c = self.rest[self.corners]
+        self._rest_norm = _cross_norm(c[:, :, 1] - c[:, :, 0], c[:, :, 2] - c[:, :, 0])[1]
+        self._rest = self._last = None
+        self._rest = self.pieces(None)
+
+    def pieces(self, fp_offsets: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(k, s, 3) each piece's centroid from its dot's centre, rig units; (k, s) its area; (k, s, 3)
+        its unit normal; at rest (``fp_offsets`` None) or with the FPs moved by ``fp_offsets`` (j, 3).
+        The last answer is kept: asked again for the same offsets, it is given again."""
+        if fp_offsets is None and self._rest is not None:
+            return self._rest
+        if fp_offsets is not None:
+            fp_offsets = np.asarray(fp_offsets, dtype=np.float64)
+            if self._last is not None and np.array_equal(self._last[0], fp_offsets):
+                return self._last[1]
+        verts = self.rest if fp_offsets is None else self.rest + np.einsum("vj,jd->vd", self.weights, fp_offsets)
+        c0, c1, c2 = verts[self.corners[..., 0]], verts[self.corners[..., 1]], verts[self.corners[..., 2]]
+        b = self.bary
+        pos = b[..., :1] * c0 + b[..., 1:2] * c1 + b[..., 2:] * c2
+        centre = (self.site_bary[..., None] * verts[self.site_corners]).sum(axis=1)
+        cr, norm = _cross_norm(c1 - c0, c2 - c0)
+        rest_norm = self._rest_norm
+        area = self.area * np.where(rest_norm > 0, norm / np.where(rest_norm > 0, rest_norm, 1.0), 0.0)
+        out = (pos - centre[:, None, :], area, cr / np.maximum(norm, 1e-300)[..., None])
+        if fp_offsets is not None:
+            self._last = (fp_offsets.copy(), out)
+        return out
+
+    def stretch(self, fp_offsets: np.ndarray) -> np.ndarray:
+        """(k,) each dot's ink area with the FPs moved by ``fp_offsets`` over its rest area."""
+        moved = self.pieces(fp_offsets)[1].sum(axis=1)
+        total = self.area.sum(axis=1)
+        return np.where(total > 0, moved / np.where(total > 0, total, 1.0), 1.0)
+
+
+def _cross_norm(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cross products of (..., 3) vectors and their lengths (without np.cross's overhead)."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    cr = np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
+    return cr, np.sqrt((cr * cr).sum(axis=-1))
+
+
+def fp_skin_weights(joints: np.ndarray, weights: np.ndarray, n_fps: int) -> np.ndarray:
+    """(n, n_fps) each vertex's weight of each FP joint, from a rig's (n, 8) influences (joint 0, the
+    root ``head``, dropped: it carries head motion, not expression)."""
+    joints = np.asarray(joints, dtype=np.int64)
+    out = np.zeros((len(joints), n_fps + 1))
+    np.add.at(out, (np.repeat(np.arange(len(joints)), joints.shape[1]), joints.ravel()), np.asarray(weights, dtype=np.float64).ravel())
+    return out[:, 1:]
+
+
 class DotEccentricity:
     """Predicted centroid offsets of a performer's marker dots (see the module docstring).
 
@@ -183,10 +298,17 @@ class DotEccentricity:
         The tracker's camera (:mod:`tracking.headpose`).
     iod_px : float
         Pixels per face unit.
+    skin : DotSkin, optional
+        How the skin under the dots moves with the FPs (the target's skinning): the centroid of a
+        dot on skin that an expression stretches unevenly (a lid closing, a lip pulled) lies off the
+        image of its centre too.
     """
 
-    def __init__(self, offsets, weights, normals, model, *, unit: float, distance: float, offset: np.ndarray, iod_px: float) -> None:
+    def __init__(self, offsets, weights, normals, model, *, unit: float, distance: float, offset: np.ndarray, iod_px: float,
+                 skin: "DotSkin | None" = None) -> None:
         self.model = np.asarray(model, dtype=np.float64)
+        self.unit = float(unit)
+        self.skin = skin
         self.local = np.asarray(offsets, dtype=np.float64) * unit  # (m, s, 3) face units
         self.weights = np.asarray(weights, dtype=np.float64)
         self.normals = np.asarray(normals, dtype=np.float64)
@@ -196,32 +318,46 @@ class DotEccentricity:
         self.camera = np.array([-self.offset[0], -self.offset[1], self.distance])
         self._stacked = np.concatenate([self.local.reshape(-1, 3), self.normals.reshape(-1, 3)])
 
-    def _image(self, pose: HeadPose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _image(self, pose: HeadPose, local=None, weights=None, normals=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Projected samples (m, s, 2) face units, their projected-area weights (m, s), and the
-        projected centres (m, 2)."""
+        projected centres (m, 2); of the dots' rest samples, or of ``local`` (m, s, 3) face units,
+        ``weights`` and ``normals`` given."""
         R, T = pose.rotation, pose.translation
-        m, s = self.weights.shape
         centre = self.model @ R.T + T  # (m, 3)
-        turned = self._stacked @ R.T  # samples' offsets and normals, (2 m s, 3)
-        pts = turned[: m * s].reshape(m, s, 3) + centre[:, None, :]
-        n = turned[m * s :].reshape(m, s, 3)
+        if local is None:
+            weights = self.weights
+            m, s = weights.shape
+            turned = self._stacked @ R.T  # samples' offsets and normals, (2 m s, 3)
+            pts = turned[: m * s].reshape(m, s, 3) + centre[:, None, :]
+            n = turned[m * s :].reshape(m, s, 3)
+        else:
+            pts = local @ R.T + centre[:, None, :]
+            n = normals @ R.T
         if math.isinf(self.distance):
-            return pts[..., :2], self.weights * np.maximum(n[..., 2], 0.0), centre[:, :2]
+            return pts[..., :2], weights * np.maximum(n[..., 2], 0.0), centre[:, :2]
         ray = self.camera - pts
         depth = ray[..., 2]  # distance - z
         cos = (n * ray).sum(axis=2) / np.sqrt((ray * ray).sum(axis=2))
-        w = self.weights * np.maximum(cos, 0.0) / (depth * depth)
+        w = weights * np.maximum(cos, 0.0) / (depth * depth)
         img = (pts[..., :2] + self.offset) * (self.distance / depth)[..., None] - self.offset
         return img, w, project(centre, self.distance, self.offset)
 
-    def offsets_px(self, pose: HeadPose, which: np.ndarray | slice = slice(None)) -> np.ndarray:
-        """(k, 2) pixels (x right, y down): image centroid of each dot minus the image of its centre."""
-        img, w, c0 = self._image(pose)
+    def _centroid_px(self, pose: HeadPose, *samples) -> np.ndarray:
+        img, w, c0 = self._image(pose, *samples)
         sw = w.sum(axis=1)
         c = (w[..., None] * img).sum(axis=1) / np.where(sw > 0, sw, 1.0)[:, None]
         d = np.where((sw > 0)[:, None], c - c0, 0.0) * self.iod_px
         d[:, 1] *= -1.0
-        return d[which]
+        return d
+
+    def offsets_px(self, pose: HeadPose, which: np.ndarray | slice = slice(None), fp_offsets: np.ndarray | None = None) -> np.ndarray:
+        """(k, 2) pixels (x right, y down): image centroid of each dot minus the image of its centre;
+        with the skin (``skin``) and ``fp_offsets`` (30, 3) rig units (the FPs' expression, in the
+        head's frame), of the dot as the expression stretches the skin under it."""
+        if self.skin is None or fp_offsets is None:
+            return self._centroid_px(pose)[which]
+        local, area, normal = self.skin.pieces(fp_offsets if np.any(fp_offsets) else None)
+        return self._centroid_px(pose, local * self.unit, area, normal)[which]
 
     def covariances_px(self, pose: HeadPose) -> np.ndarray:
         """(m, 2, 2) second moments of each dot's predicted image, pixels (x right, y down)."""

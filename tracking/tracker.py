@@ -17,8 +17,10 @@
 5. displacements, head removed, in IODs, become FP offsets on the target (:mod:`tracking.retarget`),
    smoothed by a One Euro filter (:mod:`tracking.filters`);
 6. reported marker positions are the dots' centres, not their images' centroids: a dot on curved
-   skin is seen off-centre (:mod:`tracking.eccentricity`, predicted from the target's skin and the
-   head pose, as far as the neutral dots' shapes bear the target's skin out).
+   skin is seen off-centre, and so is one on skin the expression stretches unevenly (a lid
+   closing) (:mod:`tracking.eccentricity`, predicted from the target's skin, its skinning, the
+   head pose and the tracked expression, as far as the neutral dots' shapes bear the target's
+   skin out).
 
 Steps 4 (facing) and 6, and the expected foreshortening of each dot's size, use the target's mesh
 (skin normals at the marker sites); a target without one (or a face whose neutral dots are round
@@ -35,7 +37,7 @@ import numpy as np
 
 from rigging.reference import load_reference
 from rigging.rig import FP_NAMES, fp_index
-from tracking.eccentricity import DotEccentricity, dot_covariances, dot_samples, pack_dots
+from tracking.eccentricity import DotEccentricity, DotSkin, dot_covariances, dot_samples, fp_skin_weights, pack_dots
 from tracking.filters import OneEuroFilter, OneEuroParams
 from tracking.headpose import (
     CAMERA_DISTANCE_IOD,
@@ -365,6 +367,10 @@ class FaceTracker:
         self._skin_agreement = float(np.clip((agreement - lo) / (hi - lo), 0.0, 1.0))
         if self.config.eccentricity and self._skin_agreement > 0:
             self._eccentricity, self._eccentricity_gain = ecc, self._skin_agreement
+            skin = _target_skin(self.target)
+            if skin is not None:
+                ecc.skin = DotSkin([samples[i] for i in perf.marker_fp], min(radius_iod, SAMPLE_RADIUS_IOD) * self.target_iod,
+                                   self.target.vertices, self.target.faces, skin)
 
     def _performer_from(self, marker_fp, pts, radius, contrast, area, assignment: Assignment, nearest) -> _Performer:
         names = list(FP_NAMES)
@@ -450,7 +456,12 @@ class FaceTracker:
         cos = self._view_cos(pose)
         # a dot's image shrinks across as it turns away: its expected size against the neutral
         g = self._skin_agreement
-        self._foreshortening = 1.0 + g * (np.clip(cos / perf.cos0, 0.25, 1.5) - 1.0)
+        expected = np.clip(cos / perf.cos0, 0.25, 1.5)
+        # ... and grows as the expression stretches the skin under it (a lid closing)
+        ecc = self._eccentricity
+        if ecc is not None and ecc.skin is not None and np.any(self._disp):
+            expected = expected * np.clip(ecc.skin.stretch(perf.retargeter(self._disp)), 0.5, 2.0)
+        self._foreshortening = 1.0 + g * (expected - 1.0)
         return (cos >= MIN_FACING_COS) | (g < 1.0)
 
     def _view_cos(self, pose: HeadPose) -> np.ndarray:
@@ -677,7 +688,8 @@ class FaceTracker:
         if self._eccentricity is not None and self._found.any():
             pos = pos.copy()
             k = np.flatnonzero(self._found)
-            pos[k] -= self._eccentricity_gain * self._eccentricity.offsets_px(self._pose, k)
+            expression = perf.retargeter(self._disp) if self._eccentricity.skin is not None else None
+            pos[k] -= self._eccentricity_gain * self._eccentricity.offsets_px(self._pose, k, expression)
         markers[perf.marker_fp[self._found]] = pos[self._found]
         # root joint: rotate about the rig point under the face-units origin, then translate
         translation = perf.pivot - pose.rotation @ perf.pivot + pose.translation * self.target_iod
@@ -737,6 +749,27 @@ def _target_dot_samples(target, sites: np.ndarray, target_iod: float) -> list | 
         _SAMPLE_CACHE.clear()
         _SAMPLE_CACHE[key] = samples
     return samples
+
+
+def _target_skin(target) -> np.ndarray | None:
+    """(n, 30) each target vertex's weight of each FP joint (:func:`tracking.eccentricity.fp_skin_weights`),
+    or None for a target without skinning; cached per mesh."""
+    joints, weights = getattr(target, "joints", None), getattr(target, "weights", None)
+    if joints is None or weights is None or getattr(target, "vertices", None) is None:
+        return None
+    joints, weights = np.ascontiguousarray(joints), np.ascontiguousarray(weights)
+    if joints.shape != weights.shape or len(joints) != len(target.vertices) or joints.max(initial=0) > len(FP_NAMES):
+        return None
+    key = _mesh_key(target.vertices, target.faces) + (hash(joints.tobytes()), hash(weights.tobytes()))
+    skin = _SKIN_CACHE.get(key)
+    if skin is None:
+        skin = fp_skin_weights(joints, weights, len(FP_NAMES))
+        _SKIN_CACHE.clear()
+        _SKIN_CACHE[key] = skin
+    return skin
+
+
+_SKIN_CACHE: dict[tuple, np.ndarray] = {}
 
 
 def _to_face(px: np.ndarray, origin: np.ndarray, iod_px: float) -> np.ndarray:
