@@ -27,6 +27,7 @@ from rigging.frame import align_to_reference
 from rigging.geometry import SurfaceLocator
 from rigging.mesh import Mesh
 from rigging.pipeline import _ref_cache, IMAGE_SIZE, rig
+from rigging.reference import registration_rig
 from rigging.rig import FP_NAMES, JOINT_NAMES, LOWER_LIP_FPS, UPPER_LIP_FPS, Rig, fp_index
 from rigging.weights import idw_weights, keep_largest
 
@@ -99,7 +100,11 @@ def _dense_from(joints, weights, n):
 
 
 def baseline_similarity(ref: Rig, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(a) similarity alignment + closest-point transfer: (fp (30, 3), dense weights (n, 31))."""
+    """(a) similarity alignment + closest-point transfer: (fp (30, 3), dense weights (n, 31)).
+
+    Both baselines transfer from the same geometry as easyrig (:func:`registration_rig`: the
+    built-in reference as MakeHuman's default human), so the table compares the methods alone."""
+    ref = registration_rig(ref)
     rc = _ref_cache(ref, None, IMAGE_SIZE)
     sim, _ = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v, f,
                                 ref_normals=rc.normals[rc.icp_vertices])
@@ -117,6 +122,7 @@ def baseline_nricp(ref: Rig, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, 
     import trimesh
     from trimesh.registration import nricp_amberg
 
+    ref = registration_rig(ref)
     rc = _ref_cache(ref, None, IMAGE_SIZE)
     sim, _ = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v, f,
                                 ref_normals=rc.normals[rc.icp_vertices])

@@ -73,8 +73,9 @@ WEAK_BRIDGE_IOD = 0.1
 CORNER_WINDOW_PX = 3
 #: ... but no deeper than this behind the front-most one there (not the mouth's inside through a hole).
 CORNER_MAX_DEPTH_IOD = 0.05
-#: The lip line's height at the midline above the midpoint of the two lip midline FPs, on the
-#: reference (measured by :func:`trace_lip_line` on the reference rig).
+#: The lip line's height at the midline above the midpoint of the two lip midline FPs: measured on
+#: each reference by :func:`reference_line_offset`; this value only where that finds no line (the
+#: built-in reference measures -0.014, its registration template -0.010).
 LINE_OFFSET_IOD = -0.016
 #: The mouth follows its lip line only when the warp missed it by more than this (IOD).
 SHIFT_MIN_IOD = 0.03
@@ -322,8 +323,34 @@ def lip_points(img: MouthImage, row: float, x: float) -> tuple[np.ndarray | None
     return out[0], out[1]
 
 
+def _mouth_view(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
+                ) -> tuple[MouthImage, np.ndarray, tuple | None]:
+    """The mouth depth image around the lip FPs, their midline midpoint and the lip line found."""
+    cl, cr = fp[fp_index("mouth_corner_l")], fp[fp_index("mouth_corner_r")]
+    um, lm = fp[fp_index("lip_upper_mid")], fp[fp_index("lip_lower_mid")]
+    mid = 0.5 * (um + lm)
+    centre = 0.5 * (0.5 * (cl + cr) + mid)
+    img = render_mouth(vertices, faces, centre, iod)
+    return img, mid, trace_lip_line(img, iod, mid[:2])
+
+
+def reference_line_offset(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float) -> float | None:
+    """The reference's own lip line height at the midline above the midpoint of its lip midline FPs
+    (IOD), or None when no clear line crosses the midline there."""
+    img, mid, line = _mouth_view(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
+                                 np.asarray(fp, np.float64), iod)
+    if line is None:
+        return None
+    cols, rows, ends = line
+    jm = int(round(img.col(mid[0])))
+    if (ends[1] - ends[0]) * PIXEL_IOD < CONFIDENT_WIDTH_IOD or not cols[0] <= jm <= cols[-1]:
+        return None
+    return float((img.xy(rows[jm - cols[0]], jm)[1] - mid[1]) / iod)
+
+
 def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, *,
-                        info: dict | None = None) -> tuple[np.ndarray, dict[str, bool]]:
+                        info: dict | None = None, line_offset: float | None = None
+                        ) -> tuple[np.ndarray, dict[str, bool]]:
     """Move the mouth corners onto the lateral ends of the target's lip line, the lip halfway points
     with them (:data:`FOLLOW_CORNER`, :data:`LOCK_LIPS`).
 
@@ -339,18 +366,16 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     fp : (30, 3) a copy, the found FPs moved (their z from the depth image; snap them to the surface)
     found : dict FP name -> bool, whether the rule moved it
 
+    ``line_offset`` (IOD): the reference's lip line height above its lip midline midpoint
+    (:func:`reference_line_offset`; default :data:`LINE_OFFSET_IOD`).
+
     ``info`` (optional) receives ``lip_line``, the lip line found ((k, 2) x, y from left to right;
     its ends are the corners' x), for the lip rule of :func:`rigging.weights.resolve_lip_conflicts`.
     """
     fp = np.array(fp, dtype=np.float64)
     fp0 = fp.copy()
     found = {n: False for n in MOUTH_FPS}
-    cl, cr = fp[fp_index("mouth_corner_l")], fp[fp_index("mouth_corner_r")]
-    um, lm = fp[fp_index("lip_upper_mid")], fp[fp_index("lip_lower_mid")]
-    mid = 0.5 * (um + lm)
-    centre = 0.5 * (0.5 * (cl + cr) + mid)
-    img = render_mouth(vertices, faces, centre, iod)
-    line = trace_lip_line(img, iod, mid[:2])
+    img, mid, line = _mouth_view(vertices, faces, fp, iod)
     if line is None:
         return fp, found
     cols, rows, ends = line
@@ -364,7 +389,8 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     if width >= CONFIDENT_WIDTH_IOD and cols[0] <= jm <= cols[-1]:
         # A clear lip line: the whole mouth follows it vertically when the warp missed it.
         line_y = img.xy(rows[jm - cols[0]], jm)[1]
-        shift = line_y - (mid[1] + LINE_OFFSET_IOD * iod)
+        offset = LINE_OFFSET_IOD if line_offset is None else line_offset
+        shift = line_y - (mid[1] + offset * iod)
         if SHIFT_MIN_IOD * iod < abs(shift) < LINE_MAX_MOVE_IOD * iod:
             for n in MOUTH_FPS:
                 fp[fp_index(n), 1] += shift
@@ -503,13 +529,13 @@ def lock_jaw(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
 
 
 def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, *,
-                  info: dict | None = None) -> tuple[np.ndarray, dict[str, bool]]:
+                  info: dict | None = None, line_offset: float | None = None) -> tuple[np.ndarray, dict[str, bool]]:
     """All the rules of this module in turn (see :func:`lock_mouth_features`, :func:`lock_chin`).
 
     Returns (fp (30, 3) copy with the found FPs moved, not yet snapped; dict FP name -> moved).
     """
     info = {} if info is None else info
-    fp, found = lock_mouth_features(vertices, faces, fp, iod, info=info)
+    fp, found = lock_mouth_features(vertices, faces, fp, iod, info=info, line_offset=line_offset)
     shift = info.get("mouth_shift")
     if shift is not None and FOLLOW_MOUTH:
         # The warp missed the whole mouth (a long lower face): what lies below it missed as much.
@@ -533,5 +559,5 @@ LOCK_CHIN = False
 #: Whether the jaw rule runs (dev faces: median 3.9 -> 3.5 % IOD left, 4.2 -> 4.1 % right).
 LOCK_JAW = True
 
-__all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "vertical_profile", "render_mouth", "crease_strength", "trace_lip_line", "corner_from_line",
+__all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "vertical_profile", "render_mouth", "crease_strength", "trace_lip_line", "reference_line_offset", "corner_from_line",
            "lip_points", "MouthImage"]

@@ -34,6 +34,7 @@ from rigging.geometry import SurfaceLocator, face_areas, surface_samples, used_v
 from rigging.landmarks import find_landmarks
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
 from rigging.refine import MeshWarp, face_submesh, mesh_nicp, smooth_warp
+from rigging.reference import registration_rig
 from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
 
 log = logging.getLogger(__name__)
@@ -110,6 +111,17 @@ class _RefCache:
         self.locator = SurfaceLocator(v, f)
         self.dense = ref.dense_weights()
         self._sphere = None
+        self._line_offset: tuple[float | None] | None = None
+
+    @property
+    def line_offset(self) -> float | None:
+        """The reference's own lip line height above its lip midline midpoint (IOD), or None."""
+        if self._line_offset is None:
+            from rigging.features import reference_line_offset
+
+            self._line_offset = (reference_line_offset(self.ref.vertices, self.ref.faces, self.ref.fp_positions,
+                                                       self.iod),)
+        return self._line_offset[0]
 
     @property
     def sphere(self) -> dense_mod.SphericalProjector:
@@ -239,7 +251,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             raise Cancelled("rigging cancelled")
 
     v_in, f_in, src_name = _validate(target)
-    ref = reference or _shared_default_reference()
+    # The built-in reference is registered as MakeHuman's default human (same FPs and weights).
+    ref = registration_rig(reference or _shared_default_reference())
     rc = _ref_cache(ref, depth_fn, image_size)
     iod = rc.iod
     if progress is not None:
@@ -337,7 +350,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # corners at the ends of the lip crease (the lip halfway points follow), jaw points below them.
         from rigging.features import lock_features
 
-        fp_lock, locked = lock_features(v, fs, fp_snap, iod, info=feature_info)
+        fp_lock, locked = lock_features(v, fs, fp_snap, iod, info=feature_info, line_offset=rc.line_offset)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         if len(moved):
             before = fp_snap[moved].copy()

@@ -35,6 +35,42 @@ def load_reference() -> Rig:
     return copy.deepcopy(_cached())
 
 
+#: The registration template: the reference's vertices as MakeHuman's default human
+#: (``tools/build_template.py``, which says why).
+TEMPLATE_PATH = REFERENCE_PATH.with_name("template.npz")
+
+
+@functools.lru_cache(maxsize=1)
+def _template() -> Rig:
+    ref = _cached()
+    with np.load(TEMPLATE_PATH) as z:
+        v = z["vertices"].astype(np.float64)
+        head = z["head_position"].astype(np.float64)
+    tri = ref.faces[ref.fp_triangles]
+    fp = np.einsum("fk,fkd->fd", ref.fp_barycentric, v[tri])
+    return Rig(vertices=v, faces=ref.faces, fp_positions=fp, head_position=head, joints=ref.joints,
+               weights=ref.weights, fp_triangles=ref.fp_triangles, fp_barycentric=ref.fp_barycentric,
+               vertex_ids=ref.vertex_ids, extras={**ref.extras, "registration_template": "MakeHuman default human"})
+
+
+def is_builtin(rig: Rig) -> bool:
+    """Whether ``rig`` is the built-in reference (or a copy of it, read back from a rig file)."""
+    ref = _cached()
+    return (rig is ref or (rig.vertices.shape == ref.vertices.shape and rig.faces.shape == ref.faces.shape
+                           and np.array_equal(rig.faces, ref.faces)
+                           and np.allclose(rig.vertices, ref.vertices, rtol=0.0, atol=1e-6)
+                           and np.allclose(rig.fp_positions, ref.fp_positions, rtol=0.0, atol=1e-6)
+                           and np.array_equal(rig.joints, ref.joints)
+                           and np.allclose(rig.weights, ref.weights, rtol=0.0, atol=1e-6)))
+
+
+def registration_rig(rig: Rig) -> Rig:
+    """The rig to register targets against: for the built-in reference, the same rig on MakeHuman's
+    default human (:data:`TEMPLATE_PATH`: same triangles, FP anchors and weights, the vertices
+    moved); any other reference as it is. One shared object per process (callers must not modify it)."""
+    return _template() if is_builtin(rig) else rig
+
+
 #: The built-in sample face (a MakeHuman variant, CC0; tools/build_sample.py) and its true FPs.
 SAMPLE_PATH = REFERENCE_PATH.with_name("sample_face.obj")
 SAMPLE_TRUTH_PATH = REFERENCE_PATH.with_name("sample_face_truth.json")

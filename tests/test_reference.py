@@ -79,3 +79,47 @@ def test_reproduces_expression_units(ref):
     assert np.median(table[:, 1]) < 0.035
     mouth_open = names.index("caucasian/mouth-open")
     assert table[mouth_open, 0] < 0.35
+
+
+# --------------------------------------------------------------------------- registration template
+
+def test_registration_template_is_the_reference_on_the_default_human(ref):
+    """Same triangles, FP anchors and weights; the vertices are MakeHuman's default human, and the
+    FPs sit on the template at their anchors."""
+    from rigging.reference import registration_rig
+
+    t = registration_rig(ref)
+    assert t is not ref and registration_rig(load_reference()) is t  # one shared object
+    np.testing.assert_array_equal(t.faces, ref.faces)
+    np.testing.assert_array_equal(t.fp_triangles, ref.fp_triangles)
+    np.testing.assert_array_equal(t.joints, ref.joints)
+    np.testing.assert_array_equal(t.weights, ref.weights)
+    anchored = np.einsum("fk,fkd->fd", t.fp_barycentric, t.vertices[t.faces[t.fp_triangles]])
+    np.testing.assert_allclose(t.fp_positions, anchored, atol=1e-12)
+    moved = np.linalg.norm(t.vertices - ref.vertices, axis=1) / ref.iod
+    assert 0.05 < np.median(moved) < 0.2 and moved.max() < 0.4  # a real morph, not a new face
+    # Any other reference is registered as it is.
+    other = load_reference()
+    other.vertices = other.vertices * 1.1
+    assert registration_rig(other) is other
+
+
+def test_reference_read_back_from_a_rig_file_still_gets_the_template(ref, tmp_path):
+    from rigging.reference import registration_rig
+    from rigging.rigfile import read_rig, write_rig
+
+    path = tmp_path / "ref.glb"
+    write_rig(ref, path)
+    assert registration_rig(read_rig(path)) is registration_rig(ref)
+
+
+def test_shipped_template_is_what_the_builder_makes():
+    from tools import makehuman
+
+    if not makehuman.available():
+        pytest.skip("MakeHuman wheel not cached")
+    from rigging.reference import registration_rig
+    from tools.build_template import build
+
+    t = build()
+    np.testing.assert_allclose(registration_rig(load_reference()).vertices, t["vertices"], atol=1e-7)
