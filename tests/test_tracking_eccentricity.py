@@ -120,3 +120,4 @@ def test_a_dot_on_unevenly_stretched_skin_is_seen_off_centre_as_integration_says
         else:
             assert abs(want) < 1e-3 * r
         assert np.allclose(ecc.offsets_px(HeadPose(), fp_offsets=np.zeros((1, 3))), 0.0, atol=1e-6)
+        assert np.allclose(ecc.skin.site_weights(), weight(0.0, 0.0), atol=1e-9)  # the site moves as its skin

@@ -259,6 +259,11 @@ class DotSkin:
             self._last = (fp_offsets.copy(), out)
         return out
 
+    def site_weights(self) -> np.ndarray:
+        """(k, j) each dot's centre's weight of each FP joint: its site moves by ``site_weights @
+        fp_offsets`` (a site beside its FP, off the lid margin, moves by a fraction of it)."""
+        return np.einsum("kc,kcj->kj", self.site_bary, self.weights[self.site_corners])
+
     def stretch(self, fp_offsets: np.ndarray) -> np.ndarray:
         """(k,) each dot's ink area with the FPs moved by ``fp_offsets`` over its rest area."""
         moved = self.pieces(fp_offsets)[1].sum(axis=1)

@@ -100,6 +100,11 @@ MAX_CONTRAST_RATIO = 1.6
 #: foreshortening, no dots lost for facing away), and from which it trusts it in full.
 SKIN_AGREEMENT = (0.25, 0.5)
 
+#: Ridge of the solve for the FP offsets that skin the target's marker sites to the markers'
+#: displacements (:meth:`FaceTracker._skin_expression`), toward the retargeted offsets: small
+#: against the sites' own weights (up to 1), it only fills what the markers leave free.
+SKIN_PRIOR = 0.01
+
 #: Largest distance, in dot radii, between a neutral marker's detection and its refined centre.
 NEUTRAL_MAX_DRIFT_RADII = 1.0
 
@@ -263,6 +268,7 @@ class FaceTracker:
         self.assignment: Assignment | None = None
         self.last_detections: Detections | None = None
         self._eccentricity: DotEccentricity | None = None
+        self._ecc_shift: np.ndarray | None = None
         self._eccentricity_gain = 0.0
         self._skin_agreement = 0.0
 
@@ -351,6 +357,8 @@ class FaceTracker:
         their foreshortening as the target's skin predicts it), and with it the dots' predicted
         centroid offsets (:mod:`tracking.eccentricity`); nothing without a target mesh."""
         self._eccentricity, self._eccentricity_gain, self._skin_agreement = None, 0.0, 0.0
+        self._ecc_shift = None
+        self._skin_solve = None
         perf, samples = self._performer, self._dot_samples
         if perf.normal is None or samples is None:
             return
@@ -367,10 +375,17 @@ class FaceTracker:
         self._skin_agreement = float(np.clip((agreement - lo) / (hi - lo), 0.0, 1.0))
         if self.config.eccentricity and self._skin_agreement > 0:
             self._eccentricity, self._eccentricity_gain = ecc, self._skin_agreement
+            self._ecc0 = None
             skin = _target_skin(self.target)
             if skin is not None:
                 ecc.skin = DotSkin([samples[i] for i in perf.marker_fp], min(radius_iod, SAMPLE_RADIUS_IOD) * self.target_iod,
                                    self.target.vertices, self.target.faces, skin)
+            self._ecc0 = self._eccentricity_gain * ecc.offsets_px(HeadPose(), slice(None), np.zeros((len(FP_NAMES), 3)))
+            if ecc.skin is not None:
+                # the FP offsets that move the target's marker sites as the markers moved (least
+                # squares, drawn a little toward the retargeted offsets, which fill unmarked FPs)
+                ws = ecc.skin.site_weights()
+                self._skin_solve = (np.linalg.inv(ws.T @ ws + SKIN_PRIOR * np.eye(ws.shape[1])), ws.T)
 
     def _performer_from(self, marker_fp, pts, radius, contrast, area, assignment: Assignment, nearest) -> _Performer:
         names = list(FP_NAMES)
@@ -460,9 +475,20 @@ class FaceTracker:
         # ... and grows as the expression stretches the skin under it (a lid closing)
         ecc = self._eccentricity
         if ecc is not None and ecc.skin is not None and np.any(self._disp):
-            expected = expected * np.clip(ecc.skin.stretch(perf.retargeter(self._disp)), 0.5, 2.0)
+            expected = expected * np.clip(ecc.skin.stretch(self._skin_expression()), 0.5, 2.0)
         self._foreshortening = 1.0 + g * (expected - 1.0)
         return (cos >= MIN_FACING_COS) | (g < 1.0)
+
+    def _skin_expression(self) -> np.ndarray:
+        """(30, 3) FP offsets, target units, that skin the target's marker sites to the markers'
+        displacements (``_disp``), for the dots' deformation; the retargeted ones without skin."""
+        perf = self._performer
+        prior = perf.retargeter(self._disp)
+        if self._skin_solve is None or not np.any(self._disp):
+            return prior
+        inv, wst = self._skin_solve
+        moved = np.column_stack([self._disp * self.target_iod, np.zeros(len(self._disp))])
+        return inv @ (wst @ moved + SKIN_PRIOR * prior)
 
     def _view_cos(self, pose: HeadPose) -> np.ndarray:
         """(m,) cosine between each marker's skin normal, turned by ``pose``, and its view ray."""
@@ -575,14 +601,19 @@ class FaceTracker:
 
     def _targets(self, px: np.ndarray, which: np.ndarray) -> np.ndarray:
         """Where the model's projection must go: its neutral projection plus the image motion since
-        the neutral (so a still marker's target is exactly its neutral projection)."""
+        the neutral (so a still marker's target is exactly its neutral projection); the motion of
+        the dots' centres where the eccentricity is predicted (``_ecc_shift``: how far each dot's
+        centroid has moved off its centre since the neutral, as of the last frame)."""
         perf = self._performer
+        if self._ecc_shift is not None:
+            px = px - self._ecc_shift[which]
         return perf.proj0[which] + (_to_face(px, perf.origin_px, perf.iod_px) - perf.face0[which])
 
     def _to_pixels(self, targets: np.ndarray, which: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`_targets`."""
         perf = self._performer
-        return _from_face(targets - perf.proj0[which] + perf.face0[which], perf.origin_px, perf.iod_px)
+        px = _from_face(targets - perf.proj0[which] + perf.face0[which], perf.origin_px, perf.iod_px)
+        return px if self._ecc_shift is None else px + self._ecc_shift[which]
 
     def _search(
         self, channel: np.ndarray, pos: np.ndarray, found: np.ndarray, lost: np.ndarray, pose: HeadPose, disp: np.ndarray
@@ -688,8 +719,12 @@ class FaceTracker:
         if self._eccentricity is not None and self._found.any():
             pos = pos.copy()
             k = np.flatnonzero(self._found)
-            expression = perf.retargeter(self._disp) if self._eccentricity.skin is not None else None
-            pos[k] -= self._eccentricity_gain * self._eccentricity.offsets_px(self._pose, k, expression)
+            expression = self._skin_expression() if self._eccentricity.skin is not None else None
+            ecc = self._eccentricity_gain * self._eccentricity.offsets_px(self._pose, slice(None), expression)
+            pos[k] -= ecc[k]
+            # the next frame's head pose and expression are measured from the dots' centres too:
+            # each marker's centroid less the change of its offset since the neutral
+            self._ecc_shift = ecc - self._ecc0
         markers[perf.marker_fp[self._found]] = pos[self._found]
         # root joint: rotate about the rig point under the face-units origin, then translate
         translation = perf.pivot - pose.rotation @ perf.pivot + pose.translation * self.target_iod
