@@ -106,23 +106,37 @@ def fit_head_pose(
     X, u, w = X[ok], u[ok], w[ok]
     pose = initial or HeadPose()
     R, T = pose.rotation.copy(), pose.translation.copy()
-    dP = np.zeros((len(X), 3, 6))
-    dP[:, 0, 3] = dP[:, 1, 4] = dP[:, 2, 5] = 1.0
+    n = len(X)
+    ux, uy = u[:, 0], u[:, 1]
+    ox, oy = (0.0, 0.0) if math.isinf(distance) else (float(offset[0]), float(offset[1]))
+    w2 = np.concatenate([w, w])
+    # the (6, 2n) Jacobian, x rows then y rows: d(pi)/dP = [[f, 0, gx], [0, f, gy]] times
+    # d(R X) = omega x Y = -[Y]x omega and d P / d T = I; filled in place, one row at a time
+    J = np.zeros((6, 2 * n))
+    jx, jy = J[:, :n], J[:, n:]
+    r = np.empty(2 * n)
+    diag = np.arange(6) * 7
     for _ in range(iterations):
         Y = X @ R.T
         P = Y + T
-        r = project(P, distance, offset) - u
-        # d(R X) = omega x Y = -[Y]x omega
-        dP[:, 0, 1], dP[:, 0, 2] = Y[:, 2], -Y[:, 1]
-        dP[:, 1, 0], dP[:, 1, 2] = -Y[:, 2], Y[:, 0]
-        dP[:, 2, 0], dP[:, 2, 1] = Y[:, 1], -Y[:, 0]
-        # einsum, not @: tiny products through a threaded BLAS are slow on a busy machine
-        J = np.einsum("nij,njk->nik", _projection_jacobian(P, distance, offset), dP)
-        b = np.einsum("n,nki,nk->i", w, J, r)
-        if not np.any(b):
+        y0, y1, y2 = Y[:, 0], Y[:, 1], Y[:, 2]
+        if math.isinf(distance):
+            f, gx, gy = 1.0, 0.0, 0.0
+            r[:n], r[n:] = P[:, 0] - ux, P[:, 1] - uy
+        else:
+            f = distance / (distance - P[:, 2])
+            qx, qy = (P[:, 0] + ox) * f, (P[:, 1] + oy) * f
+            r[:n], r[n:] = qx - ox - ux, qy - oy - uy
+            gx, gy = qx * (f / distance), qy * (f / distance)
+        wr = w2 * r
+        if not np.any(wr):
             break
-        a = np.einsum("n,nki,nkj->ij", w, J, J)
-        a += np.diag(DAMPING * (np.diag(a) + 1.0))
+        jx[0], jx[1], jx[2], jx[3], jx[5] = gx * y1, f * y2 - gx * y0, -f * y1, f, gx
+        jy[0], jy[1], jy[2], jy[4], jy[5] = gy * y1 - f * y2, -gy * y0, f * y0, f, gy
+        # einsum, not @: tiny products through a threaded BLAS are slow on a busy machine
+        b = np.einsum("in,n->i", J, wr)
+        a = np.einsum("in,jn->ij", J * w2, J)
+        a.flat[diag] += DAMPING * (a.flat[diag] + 1.0)
         step = -cv2.solve(a, b[:, None], flags=cv2.DECOMP_CHOLESKY)[1].ravel()  # no numpy.linalg overhead
         R = cv2.Rodrigues(step[:3])[0] @ R
         T = T + step[3:]
@@ -151,13 +165,24 @@ def remove_head_motion(
     u = np.asarray(targets, dtype=np.float64)
     R, T = pose.rotation, pose.translation
     d = np.zeros((len(X), 2))
+    ox, oy = (0.0, 0.0) if math.isinf(distance) else (float(offset[0]), float(offset[1]))
     for _ in range(iterations):
         P = (X + np.column_stack([d, np.zeros(len(X))])) @ R.T + T
-        r = u - project(P, distance, offset)
-        if not np.any(r):
+        if math.isinf(distance):
+            f = np.ones(len(X))
+            gx = gy = np.zeros(len(X))
+            rx, ry = u[:, 0] - P[:, 0], u[:, 1] - P[:, 1]
+        else:
+            f = distance / (distance - P[:, 2])
+            qx, qy = (P[:, 0] + ox) * f, (P[:, 1] + oy) * f
+            rx, ry = u[:, 0] - (qx - ox), u[:, 1] - (qy - oy)
+            gx, gy = qx * (f / distance), qy * (f / distance)
+        if not (np.any(rx) or np.any(ry)):
             break
-        J = np.einsum("nij,jk->nik", _projection_jacobian(P, distance, offset), R[:, :2])  # (n, 2, 2)
-        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-        d[:, 0] += (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
-        d[:, 1] += (J[:, 0, 0] * r[:, 1] - J[:, 1, 0] * r[:, 0]) / det
+        # J = d(pi)/dP R[:, :2], (n, 2, 2)
+        j00, j01 = f * R[0, 0] + gx * R[2, 0], f * R[0, 1] + gx * R[2, 1]
+        j10, j11 = f * R[1, 0] + gy * R[2, 0], f * R[1, 1] + gy * R[2, 1]
+        det = j00 * j11 - j01 * j10
+        d[:, 0] += (j11 * rx - j01 * ry) / det
+        d[:, 1] += (j00 * ry - j10 * rx) / det
     return d

@@ -29,8 +29,10 @@ class LKParams:
     Attributes
     ----------
     win_size : int
-        Side of the matching window, pixels of the tracked image: 11 holds a marker dot of a few
-        pixels and its surround.
+        Side of the matching window, pixels of the tracked image: 9 (18 pixels of a 480-line frame)
+        holds a marker dot of a few pixels and its surround; Lucas-Kanade only has to land within
+        a pixel of the dot, and a third fewer pixels per window make it a fifth faster (11 tracked
+        no better on the benchmark's and fresh videos).
     max_level : int
         Pyramid levels above the tracked image: 3 follows motions of up to about 40 tracked-image
         pixels per frame.
@@ -43,7 +45,7 @@ class LKParams:
         Stop criteria of each level's Gauss-Newton search; loose, since the centroid refines.
     """
 
-    win_size: int = 11
+    win_size: int = 9
     max_level: int = 3
     fb_threshold_px: float = 1.0
     max_track_height: int = 400

@@ -348,8 +348,9 @@ class FaceTracker:
         self._prev_lk = self._lk.prepare(gray)
         self._setup_eccentricity(channel)
         smooth = cfg.smoothing
-        self._offset_filter = OneEuroFilter(smooth) if smooth else None
-        self._pose_filter = OneEuroFilter(smooth) if smooth else None
+        # one filter for the expression and the head pose: the filter works element by element,
+        # so one call on both is two calls' result at half the overhead
+        self._filter = OneEuroFilter(smooth) if smooth else None
         return self._result(t, "neutral", np.zeros((len(FP_NAMES), 3)), self._pose)
 
     def _setup_eccentricity(self, channel: np.ndarray) -> None:
@@ -454,9 +455,8 @@ class FaceTracker:
                 disp = self._displacements(pose, pos, new_found)
         self._pos, self._found, self._disp, self._pose = pos, new_found, disp, pose
         self._prev_lk = lk_frame if len(idx) else self._lk.prepare(gray)
-        if self._offset_filter is not None:
-            disp = self._offset_filter(disp, t)
-            pose = _smooth_pose(self._pose_filter, pose, t)
+        if self._filter is not None:
+            disp, pose = _smooth(self._filter, disp, pose, t)
         return self._result(t, "tracking", perf.retargeter(disp), pose)
 
     def _facing(self, pose: HeadPose) -> np.ndarray:
@@ -859,9 +859,11 @@ def _min_gap(points: np.ndarray) -> float:
     return float(d.min())
 
 
-def _smooth_pose(filt: OneEuroFilter, pose: HeadPose, t: float) -> HeadPose:
-    """The pose through a One Euro filter on (rotation vector, translation)."""
+def _smooth(filt: OneEuroFilter, disp: np.ndarray, pose: HeadPose, t: float) -> tuple[np.ndarray, HeadPose]:
+    """The expression displacements (m, 2) and the pose through a One Euro filter on (displacements,
+    rotation vector, translation)."""
     rvec = cv2.Rodrigues(pose.rotation)[0].ravel()
-    v = filt(np.concatenate([rvec, pose.translation]), t)
-    rot = pose.rotation if np.array_equal(v[:3], rvec) else cv2.Rodrigues(v[:3])[0]
-    return HeadPose(rot, v[3:])
+    v = filt(np.concatenate([disp.ravel(), rvec, pose.translation]), t)
+    n = disp.size
+    rot = pose.rotation if np.array_equal(v[n : n + 3], rvec) else cv2.Rodrigues(v[n : n + 3])[0]
+    return v[:n].reshape(disp.shape), HeadPose(rot, v[n + 3 :])
