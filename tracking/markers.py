@@ -34,6 +34,10 @@ class MarkerError(EasyrigError):
 CENTROID_THRESHOLD = 0.25
 
 
+#: Dark pixels apart from the dot's blob that hold less than this share of the window's darkness
+#: (above the centroid threshold) are left in the centroid: a few faint pixels of a crease's edge.
+APART_MASS = 0.02
+
 #: A border pixel darker than the border's median by more than this share of the window's depth
 #: is a neighbouring dot, not background, and is left out of the background plane.
 BORDER_OUTLIER = 0.25
@@ -436,6 +440,12 @@ def refine_markers(
         blob = above.copy()
         if len(far):
             blob[far] = _centre_blobs(above[far], half)
+            # a few faint pixels apart (the edge of a faint crease line) barely move the centroid:
+            # they count, as they always did
+            mass = np.where(above[far], wts[far], 0.0)
+            apart_mass = np.where(blob[far], 0.0, mass).sum(axis=1)
+            slight = apart_mass < APART_MASS * mass.sum(axis=1)
+            blob[far[slight]] = above[far[slight]]
         apart = above & ~blob
         if len(far) and apart.any():
             own = np.where(blob, dark, 0.0).max(axis=1)
