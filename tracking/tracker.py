@@ -101,8 +101,10 @@ MAX_CONTRAST_RATIO = 1.6
 SKIN_AGREEMENT = (0.25, 0.5)
 
 #: Ridge of the solve for the FP offsets that skin the target's marker sites to the markers'
-#: displacements (:meth:`FaceTracker._skin_expression`), toward the retargeted offsets: small
-#: against the sites' own weights (up to 1), it only fills what the markers leave free.
+#: displacements (:meth:`FaceTracker._skin_expression`), toward the retargeted offsets: it fills
+#: what the markers leave free, and damps the upper lids' sites, whose own FP weight is 0.11 on the
+#: reference (their inversion amplifies the markers' noise ninefold, fed back through the next
+#: frame's dot centres: a tenth of this ridge overshoots, p95 over 1 px on the benchmark videos).
 SKIN_PRIOR = 0.01
 
 #: Largest distance, in dot radii, between a neutral marker's detection and its refined centre.
