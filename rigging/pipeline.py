@@ -385,7 +385,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     # --- weights -----------------------------------------------------------------------------
     joints, weights, n_lip = wmod.transfer_weights(ref.vertices, ref.faces, rc.dense, tri, point, idx, dist_iod,
                                                    v, fs, fp_snap, iod, lip_line=feature_info.get("lip_line"),
-                                                   normals=None if paper else tn_v)
+                                                   normals=None if paper else tn_v,
+                                                   interpolation="idw" if paper else wmod.FULL_INTERPOLATION)
     rigid_parts = []
     for p in np.flatnonzero(~skin_part):
         pv = np.unique(f_in[labels == p])

@@ -39,6 +39,36 @@ def idw_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense: np.n
     return np.einsum("kt,ktj->kj", c, src_dense[f])
 
 
+def barycentric_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense: np.ndarray, tri: np.ndarray,
+                        point: np.ndarray) -> np.ndarray:
+    """Dense (k, J) weights of points on source triangles by linear (barycentric) interpolation of
+    the triangle's three vertices: the source's own piecewise-linear weight field, exact at its
+    vertices (beyond the paper, whose IDW, :func:`idw_weights`, still mixes in a third of the other
+    two vertices' weights a tenth of an edge from a vertex). Points off their triangle (projection
+    round-off) are clamped into it."""
+    f = src_faces[tri]
+    a, b, c = (src_vertices[f[:, i]] for i in range(3))
+    e0, e1, p = b - a, c - a, np.asarray(point, dtype=np.float64) - a
+    d00, d01, d11 = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
+    d20, d21 = (p * e0).sum(1), (p * e1).sum(1)
+    den = d00 * d11 - d01 * d01
+    ok = np.abs(den) > 1e-30
+    den = np.where(ok, den, 1.0)
+    v = np.where(ok, (d11 * d20 - d01 * d21) / den, 1.0 / 3.0)
+    w = np.where(ok, (d00 * d21 - d01 * d20) / den, 1.0 / 3.0)
+    coef = np.clip(np.c_[1.0 - v - w, v, w], 0.0, None)
+    coef /= np.maximum(coef.sum(1, keepdims=True), 1e-30)
+    return np.einsum("kt,ktj->kj", coef, src_dense[f])
+
+
+#: How the full method interpolates the source triangle's weights (:func:`transfer_weights`):
+#: ``"barycentric"``, measured better than the paper's IDW on 100 dev targets (20 seeds x 5
+#: variants: weight error 0.049 -> 0.047, deformation ratio 1.37 -> 1.34; IDW with squared
+#: distances 0.045 and 1.36), and on 240 fresh targets (40 seeds x 6 variants: 0.054 -> 0.052,
+#: 1.40 -> 1.38, FPs and lip bleed unchanged); the paper method keeps ``"idw"``.
+FULL_INTERPOLATION = "barycentric"
+
+
 def keep_largest(dense: np.ndarray, k: int = MAX_INFLUENCES) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` largest influences per row, renormalised: (joints (n, k) int64, weights (n, k))."""
     if dense.shape[1] > k:
@@ -221,11 +251,12 @@ def blend_to_head(dense: np.ndarray, distance_iod: np.ndarray, *, start: float =
 def transfer_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense: np.ndarray, tri: np.ndarray,
                      point: np.ndarray, subset: np.ndarray, distance_iod: np.ndarray, vertices: np.ndarray,
                      faces: np.ndarray, fp_positions: np.ndarray, iod: float, *, k: int = MAX_INFLUENCES,
-                     lip_line: np.ndarray | None = None, normals: np.ndarray | None = None
-                     ) -> tuple[np.ndarray, np.ndarray, int]:
+                     lip_line: np.ndarray | None = None, normals: np.ndarray | None = None,
+                     interpolation: str = "idw") -> tuple[np.ndarray, np.ndarray, int]:
     """The whole of paper 6.2 for the target's face vertices ``subset`` (k,), the rest on ``head``.
 
-    IDW from the source triangles ``tri`` at ``point`` (:func:`idw_weights`), lip conflicts
+    IDW from the source triangles ``tri`` at ``point`` (:func:`idw_weights`; or
+    ``interpolation="barycentric"``, :func:`barycentric_weights`), lip conflicts
     (:func:`resolve_lip_conflicts`), the fade into ``head`` by ``distance_iod`` (n,)
     (:func:`blend_to_head`) and the ``k`` largest influences (:func:`keep_largest`). Works on the
     subset's rows only, so the cost follows the face, not the whole mesh.
@@ -241,7 +272,10 @@ def transfer_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense:
     weights[:, 0] = 1.0
     if len(subset) == 0:
         return joints, weights, 0
-    w = idw_weights(src_vertices, src_faces, src_dense, tri, point)
+    if interpolation not in ("idw", "barycentric"):
+        raise ValueError(f"interpolation must be 'idw' or 'barycentric'; got {interpolation!r}")
+    interp = idw_weights if interpolation == "idw" else barycentric_weights
+    w = interp(src_vertices, src_faces, src_dense, tri, point)
     w, n_lip = resolve_lip_conflicts(w, vertices, faces, fp_positions, np.arange(len(subset)), iod, rows=subset,
                                      lip_line=lip_line, normals=normals)
     w = blend_to_head(w, np.asarray(distance_iod)[subset])
@@ -259,4 +293,4 @@ def rigid_part_joint(center: np.ndarray, fp_positions: np.ndarray, iod: float) -
     return k + 1 if d[k] < RIGID_FP_RADIUS_IOD * iod else 0
 
 
-__all__ = ["idw_weights", "keep_largest", "lip_sides", "resolve_lip_conflicts", "transfer_weights", "blend_to_head", "rigid_part_joint", "FP_NAMES"]
+__all__ = ["idw_weights", "barycentric_weights", "keep_largest", "lip_sides", "resolve_lip_conflicts", "transfer_weights", "blend_to_head", "rigid_part_joint", "FP_NAMES"]

@@ -304,3 +304,23 @@ def test_warp_points_interpolates_a_smooth_warp_beyond_the_sample_budget():
     approx = warp_points(warp, p, max_points=2000)
     err = np.linalg.norm(approx - exact, axis=1)  # samples ~0.1 apart, displacement gradient 0.1
     assert err.max() < 0.02 and err.mean() < 3e-3
+
+
+def test_barycentric_weights_reproduce_the_source_field():
+    """Barycentric interpolation gives back a linear weight field exactly (anywhere in the
+    triangle); the paper's IDW, a tenth of an edge from a vertex, still mixes in the others."""
+    from rigging.weights import barycentric_weights, idw_weights
+
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    f = np.array([[0, 1, 2]])
+    dense = np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]])  # column 1 = x + y / 2: linear
+    rng = np.random.default_rng(2)
+    uv = rng.random((50, 2))
+    uv = np.where(uv.sum(1, keepdims=True) > 1, 1 - uv, uv)
+    pts = np.c_[uv, np.zeros(50)]
+    w = barycentric_weights(v, f, dense, np.zeros(50, np.int64), pts)
+    np.testing.assert_allclose(w[:, 1], pts[:, 0] + 0.5 * pts[:, 1], atol=1e-12)
+    np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-12)
+    near = np.array([[0.1, 0.0, 0.0]])
+    assert abs(barycentric_weights(v, f, dense, np.zeros(1, np.int64), near)[0, 1] - 0.1) < 1e-12
+    assert idw_weights(v, f, dense, np.zeros(1, np.int64), near)[0, 1] > 0.125  # IDW: 0.133, pulled toward the others
