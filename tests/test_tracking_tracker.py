@@ -145,3 +145,37 @@ def test_a_marker_found_again_beside_a_dark_shadow_is_found_at_its_centre(clean_
             assert result.found[j]
             errors.append(np.linalg.norm(result.markers[j] - f.markers[j]))
     assert errors[0] < 0.5 and max(errors) < 0.5, errors
+
+
+def test_a_hidden_marker_does_not_take_a_notch_of_the_background_for_its_dot(clean_run):
+    """While a dot is hidden, the dark tip of a notch of the background (the wedge between an
+    occluder's rim and the jaw line, as dark as the background past the face's silhouette), which
+    the top-hat shows as a dot, is not taken for it: the marker stays lost, and is found again at
+    its own dot when the occluder has passed."""
+    frames = clean_run[0][:14]
+    j = fp_index("jaw_l")
+    tracker = FaceTracker(GenericTarget(), config=TrackerConfig(smoothing=None))
+    skin = np.median(frames[0].image.reshape(-1, 3), axis=0)
+    m0 = frames[0].markers
+    iod = np.linalg.norm(m0[fp_index("eye_outer_l")] - m0[fp_index("eye_outer_r")])
+    out = m0[j] - np.nanmean(m0, axis=0)
+    out /= np.linalg.norm(out)
+    perp = np.array([-out[1], out[0]])
+    for k, f in enumerate(frames):
+        image = f.image.copy()
+        mx, my = f.markers[j]
+        if 2 <= k < 8:
+            iy, ix = int(round(my)), int(round(mx))
+            image[iy - 6 : iy + 7, ix - 6 : ix + 7] = skin  # the dot hidden
+            # the background past the silhouette (a large dark disc 0.08 IOD from the dot) and an
+            # occluder (a skin-coloured disc) over its rim: the dark wedge between them ends in a tip
+            tip = np.array([mx, my]) + out * 0.08 * iod
+            back = tip + out * 40
+            cv2.circle(image, tuple(int(v) for v in np.round(back * 16)), 40 * 16, (30, 30, 30), -1, cv2.LINE_AA, shift=4)
+            occluder = tip + perp * 11.5 + out * 6
+            cv2.circle(image, tuple(int(v) for v in np.round(occluder * 16)), 10 * 16, tuple(float(v) for v in skin), -1, cv2.LINE_AA, shift=4)
+        result = tracker.process(image, f.t)
+        if 2 <= k < 8:
+            assert not result.found[j], k  # the notch is no dot
+        elif k >= 9:
+            assert result.found[j] and np.linalg.norm(result.markers[j] - f.markers[j]) < 1.0, k  # METRICS: found again

@@ -11,7 +11,9 @@
 3. head pose from the stable markers (:mod:`tracking.headpose`), their 3D layout the target's
    marker sites (:mod:`tracking.sites`); a stable marker the pose fitted without it puts far
    from where it is tracked has drifted off its dot and is flagged lost;
-4. lost markers are searched for near where the head pose and their last expression put them;
+4. lost markers are searched for near where the head pose and their last expression put them
+   (a blob that opens into a dark region, as the tip of a notch of the background between an
+   occluder and the face's silhouette does, only close to that prediction);
    a marker whose skin the head pose turns more than 70 degrees from the camera is lost until it
    turns back (a dot seen that edge-on slides onto the face's silhouette);
 5. displacements, head removed, in IODs, become FP offsets on the target (:mod:`tracking.retarget`),
@@ -78,6 +80,19 @@ POSE_ITERATIONS = 2
 #: dot; the higher ones cut a dot apart from a fainter crease or lip slit it touches.
 SEARCH_LEVELS = (0.5, 1.0, 1.5)
 SEARCH_MIN_FILL = 0.6
+
+#: Rays out of a found-again dot (:meth:`FaceTracker._ringed`), sampled from just past its rim
+#: to twice its neutral radius: the largest share of them that may stay as dark as a dot all the
+#: way out. A dot is ringed by skin, if only by a strip between it and a crease, a shadow or the
+#: open mouth beside it; the tip of a dark notch of the background (between an occluder's rim and
+#: the face's silhouette), which the top-hat shows as a dot, opens into the background on one side.
+RING_RADII = np.array([1.25, 1.5, 1.75, 2.0])
+MAX_OPEN_RAYS = 0.25
+#: ... yet an open dot is taken within this distance (IODs) of the marker's prediction (a dot
+#: beside the open mouth): the prediction carries a hidden marker to within about 0.05 IOD of its
+#: dot on the benchmark videos, and the notch a marker took instead lay 0.06-0.12 IOD away.
+OPEN_REACH_IOD = 0.05
+_RAYS = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 32, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 32, endpoint=False))])
 
 #: Centroid passes on a found-again dot, from its blob's centre (within a pixel): the tracking
 #: frames after it take one each and reach the same fixed point.
@@ -696,6 +711,12 @@ class FaceTracker:
             iterations=SEARCH_REFINE_ITERATIONS,
         )
         ok = np.all(np.isfinite(c), axis=1) & self._dot_ok(np.full(len(points), i), contrast, area)
+        # a dot that opens into a dark region (beside the open mouth, or a notch of the background
+        # that only looks like one) is taken only near where the marker is predicted
+        near_pred = np.linalg.norm(c - pred, axis=1) <= OPEN_REACH_IOD * perf.iod_px
+        if np.any(ok & ~near_pred):
+            k = np.flatnonzero(ok & ~near_pred)
+            ok[k] = self._ringed(channel, c[k], i)
         if not ok.any():
             return False
         dist = np.where(ok, np.linalg.norm(c - pred, axis=1), np.inf)
@@ -703,6 +724,22 @@ class FaceTracker:
         pos[i] = c[k]
         found[i] = True
         return True
+
+    def _ringed(self, channel: np.ndarray, centres: np.ndarray, i: int) -> np.ndarray:
+        """(n,) bool: candidate dots of marker ``i`` at ``centres`` (n, 2) that skin rings: at most
+        :data:`MAX_OPEN_RAYS` of the rays out of each stay as dark as a dot (darker than the skin
+        around it by half the dot's contrast in this light) from just past its rim to
+        :data:`RING_RADII` ``[-1]`` dot radii."""
+        perf = self._performer
+        h, w = channel.shape
+        pts = centres[:, None, None] + (RING_RADII * float(perf.radius[i]))[None, :, None, None] * _RAYS[None, None]
+        x = np.clip(np.rint(pts[..., 0]).astype(np.int64), 0, w - 1)
+        y = np.clip(np.rint(pts[..., 1]).astype(np.int64), 0, h - 1)
+        ring = channel[y, x].astype(np.float64)  # (n, radii, rays)
+        skin = np.percentile(ring[:, -1], 75, axis=1)
+        light = getattr(self, "_light", 1.0)
+        dark = ring < (skin - 0.5 * min(light, 1.0) * perf.contrast[i])[:, None, None]
+        return dark.all(axis=1).mean(axis=1) <= MAX_OPEN_RAYS
 
     # -- output --------------------------------------------------------------------------------
     def _empty(self, t: float, status: str) -> FrameResult:
