@@ -111,17 +111,13 @@ class _RefCache:
         self.locator = SurfaceLocator(v, f)
         self.dense = ref.dense_weights()
         self._sphere = None
-        self._line_offset: tuple[float | None] | None = None
 
-    @property
+    @functools.cached_property
     def line_offset(self) -> float | None:
         """The reference's own lip line height above its lip midline midpoint (IOD), or None."""
-        if self._line_offset is None:
-            from rigging.features import reference_line_offset
+        from rigging.features import reference_line_offset
 
-            self._line_offset = (reference_line_offset(self.ref.vertices, self.ref.faces, self.ref.fp_positions,
-                                                       self.iod),)
-        return self._line_offset[0]
+        return reference_line_offset(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
 
     @property
     def sphere(self) -> dense_mod.SphericalProjector:

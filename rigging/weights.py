@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
+from rigging.geometry import closest_point_on_triangles
 from rigging.rig import FP_NAMES, LOWER_LIP_FPS, MAX_INFLUENCES, UPPER_LIP_FPS, fp_index
 
 #: Weights fade into ``head`` between these distances to the nearest landmark (fraction of the
@@ -43,21 +44,11 @@ def barycentric_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_den
                         point: np.ndarray) -> np.ndarray:
     """Dense (k, J) weights of points on source triangles by linear (barycentric) interpolation of
     the triangle's three vertices: the source's own piecewise-linear weight field, exact at its
-    vertices (beyond the paper, whose IDW, :func:`idw_weights`, still mixes in a third of the other
-    two vertices' weights a tenth of an edge from a vertex). Points off their triangle (projection
-    round-off) are clamped into it."""
+    vertices (beyond the paper, whose IDW, :func:`idw_weights`, a tenth of an edge from a vertex
+    still gives the other two vertices a sixth of the weight). Points off their triangle (projection
+    round-off) take the coordinates of their closest point on it."""
     f = src_faces[tri]
-    a, b, c = (src_vertices[f[:, i]] for i in range(3))
-    e0, e1, p = b - a, c - a, np.asarray(point, dtype=np.float64) - a
-    d00, d01, d11 = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
-    d20, d21 = (p * e0).sum(1), (p * e1).sum(1)
-    den = d00 * d11 - d01 * d01
-    ok = np.abs(den) > 1e-30
-    den = np.where(ok, den, 1.0)
-    v = np.where(ok, (d11 * d20 - d01 * d21) / den, 1.0 / 3.0)
-    w = np.where(ok, (d00 * d21 - d01 * d20) / den, 1.0 / 3.0)
-    coef = np.clip(np.c_[1.0 - v - w, v, w], 0.0, None)
-    coef /= np.maximum(coef.sum(1, keepdims=True), 1e-30)
+    _, coef = closest_point_on_triangles(point, *(src_vertices[f[:, i]] for i in range(3)))
     return np.einsum("kt,ktj->kj", coef, src_dense[f])
 
 
