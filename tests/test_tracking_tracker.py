@@ -31,6 +31,12 @@ def clean_run():
     return _run(SynthConfig(size=SIZE, frames=60, seed=11, nuisances=frozenset()))
 
 
+def _hide_dot(image, xy, skin, half):
+    """Paint the (2 half + 1)-pixel square around ``xy`` with the skin colour: the dot hidden."""
+    ix, iy = (int(round(v)) for v in xy)
+    image[iy - half : iy + half + 1, ix - half : ix + half + 1] = skin
+
+
 def test_known_motion_is_recovered(clean_run):
     frames, results = clean_run
     assert results[0].status == "neutral" and results[0].marked.all()
@@ -110,7 +116,7 @@ def test_a_marker_found_again_beside_a_dark_line_is_found_at_its_dot(clean_run):
         # a dark line from the dot's rim toward the mouth's middle, as dark as the dots
         image[my - 1 : my + 1, mx - 25 : mx - 4] = 60
         if k < 4:
-            image[my - 8 : my + 9, mx - 8 : mx + 9] = skin  # the dot hidden
+            _hide_dot(image, (mx, my), skin, 8)
         result = tracker.process(image, f.t)
         if 1 < k < 4:
             assert not result.found[j]  # the line alone is no dot
@@ -132,8 +138,7 @@ def test_a_marker_found_again_beside_a_dark_shadow_is_found_at_its_centre(clean_
         image = f.image.copy()
         mx, my = f.markers[j]
         if 2 <= k < 5:
-            iy, ix = int(round(my)), int(round(mx))
-            image[iy - 6 : iy + 7, ix - 6 : ix + 7] = skin  # the dot hidden
+            _hide_dot(image, (mx, my), skin, 6)
         # a dark disc whose rim passes 2 px from the dot's, on its lower right
         d = np.array([1.0, 1.0]) / np.sqrt(2.0)
         centre = np.array([mx, my]) + d * (r + 2.0 + 12.0)
@@ -165,8 +170,7 @@ def test_a_hidden_marker_does_not_take_a_notch_of_the_background_for_its_dot(cle
         image = f.image.copy()
         mx, my = f.markers[j]
         if 2 <= k < 8:
-            iy, ix = int(round(my)), int(round(mx))
-            image[iy - 6 : iy + 7, ix - 6 : ix + 7] = skin  # the dot hidden
+            _hide_dot(image, (mx, my), skin, 6)
             # the background past the silhouette (a large dark disc 0.08 IOD from the dot) and an
             # occluder (a skin-coloured disc) over its rim: the dark wedge between them ends in a tip
             tip = np.array([mx, my]) + out * 0.08 * iod
