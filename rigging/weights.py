@@ -209,13 +209,13 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
         x, y = vertices[vertex_of[touched], 0], vertices[vertex_of[touched], 1]
         dy = y - np.interp(x, lip_line[:, 0], lip_line[:, 1])
         pad = LIP_LINE_PAD_IOD * iod
-        by_line = ~(geo_upper | geo_lower) & (x >= lip_line[0, 0] - pad) & (x <= lip_line[-1, 0] + pad)
+        inspan = (x >= lip_line[0, 0] - pad) & (x <= lip_line[-1, 0] + pad)
+        by_line = ~(geo_upper | geo_lower) & inspan
         upper = np.where(by_line, dy > 0, upper)
         if normals is not None:
             ny = np.asarray(normals)[vertex_of[touched], 1]
             contact = by_line & (np.abs(ny) > LIP_CONTACT_NY)
             upper = np.where(contact, ny < 0, upper)
-            inspan = (x >= lip_line[0, 0] - pad) & (x <= lip_line[-1, 0] + pad)
             slit = inspan & (np.abs(dy) < LIP_SLIT_DY_IOD * iod) & (np.abs(ny) > LIP_SLIT_NY)
             upper = np.where(slit, ny < 0, upper)
     before = w.copy()
