@@ -7,6 +7,7 @@ from rigging.rig import FP_NAMES
 from tracking.layout import DEFAULT_FP_LAYOUT
 from tracking.markers import MarkerError, assign_markers, detect_markers, load_assignment, refine_markers
 from tracking.synth import DotFaceRenderer
+from tracking.tracker import DOT_CORE_LEVEL
 
 
 @pytest.fixture(scope="module")
@@ -156,3 +157,44 @@ def test_refinement_ignores_a_darker_blob_beside_the_dot():
             assert np.linalg.norm(c[0] - (cx, cy)) < 0.1, (cx, cy, gap, c[0])
             assert abs(contrast[0] - c_alone[0]) < 0.1 * c_alone[0]
             assert abs(area[0] - a_alone[0]) <= 0.25 * a_alone[0]
+
+
+def _dot_before_a_fainter_shade(cx, cy, *, share, gap=1.0, size=64, radius=4.0):
+    """A dark dot of ``radius`` at (cx, cy), and ``gap`` pixels beyond its rim to the right a shaded
+    region ``share`` as dark as the dot (the nose wing's shadow beside a nostril dot), blurred."""
+    yy, xx = np.mgrid[:size, :size].astype(np.float64)
+    img = np.full((size, size), 190.0) - share * 80.0 * np.clip(xx - (cx + radius + gap) + 0.5, 0, 1)
+    dot = np.clip(radius + 0.5 - np.hypot(xx - cx, yy - cy), 0, 1)
+    img = img * (1 - dot) + 110.0 * dot
+    return cv2.GaussianBlur(img, (0, 0), 0.8).astype(np.uint8)
+
+
+def test_refinement_on_the_dots_core_ignores_a_fainter_shade_it_touches():
+    """A shade fainter than half the dot, a pixel past its rim, joins the dot's blob above the
+    centroid threshold and pulls the whole blob's centroid toward it; the centroid of the dot's
+    core (darker than DOT_CORE_LEVEL of the peak) and the pixel ring around it stays on the dot."""
+    rng = np.random.default_rng(7)
+    blob, core = [], []
+    for cx, cy in rng.uniform(28.0, 34.0, (8, 2)):
+        img = _dot_before_a_fainter_shade(cx, cy, share=0.45)
+        start = np.array([[cx, cy]]) + rng.uniform(-0.8, 0.8, 2)
+        blob.append(np.linalg.norm(refine_markers(img, start, radius_px=4.0, iterations=5)[0][0] - (cx, cy)))
+        core.append(np.linalg.norm(refine_markers(img, start, radius_px=4.0, iterations=5, core=DOT_CORE_LEVEL)[0][0] - (cx, cy)))
+    assert max(blob) > 0.3
+    assert max(core) < 0.08
+
+
+def test_refinement_on_the_dots_core_keeps_subpixel_centres_and_repeats_exactly(neutral):
+    rng = np.random.default_rng(8)
+    yy, xx = np.mgrid[:100, :100]
+    for cx, cy in rng.uniform(20, 80, (20, 2)):
+        cover = np.clip(3.0 + 0.5 - np.hypot(xx - cx, yy - cy), 0, 1)
+        img = (200.0 * (1 - cover) + 40 * cover).astype(np.uint8)
+        start = np.array([[cx, cy]]) + rng.uniform(-1.5, 1.5, 2)
+        c, _, _ = refine_markers(img, start, radius_px=3.0, core=DOT_CORE_LEVEL)
+        assert np.linalg.norm(c[0] - (cx, cy)) < 0.03
+    gray, truth, r = neutral
+    a, _, _ = refine_markers(gray, truth + 0.2, radius_px=r, core=DOT_CORE_LEVEL)
+    b, _, _ = refine_markers(gray, truth - 0.1, radius_px=r, core=DOT_CORE_LEVEL)
+    assert np.array_equal(a, b)
+    assert np.abs(a - truth).max() < 0.05

@@ -319,6 +319,20 @@ def _centre_blobs(mask: np.ndarray, half: int, forbid: np.ndarray | None = None)
     return (labels == labels[np.arange(m), seed][:, None]) & mask
 
 
+def _near_core(wts: np.ndarray, level: np.ndarray, half: int) -> np.ndarray:
+    """``wts`` (m, nd) of each window's disc pixels, kept only within one pixel (8-neighbours) of
+    a pixel whose weight is above ``level`` (m,): the dot's core and its rim."""
+    m = len(wts)
+    if m == 0:
+        return wts
+    flat, _, tile = _blob_geometry(half)
+    side = 2 * half + 1
+    image = np.zeros((m, tile), np.uint8)
+    image[:, flat] = wts > level[:, None]
+    grown = cv2.dilate(image.reshape(-1, side), np.ones((3, 3), np.uint8)).reshape(m, tile)[:, flat]
+    return np.where(grown > 0, wts, 0.0)
+
+
 @functools.lru_cache(maxsize=16)
 def _border_pinv(half: int) -> np.ndarray:
     """(3, nb) float32 pseudo-inverse of the refinement window's border design matrix: the
@@ -349,6 +363,7 @@ def refine_markers(
     radius_px: float | np.ndarray,
     others: np.ndarray | None = None,
     iterations: int = 3,
+    core: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-pixel dot centres near ``points``, for all points at once.
 
@@ -370,6 +385,13 @@ def refine_markers(
         Expected dot radius; sets the window (one size for all: the largest).
     others : (n, k, 2) float64, optional
         Positions of each point's k nearest other markers, whose half of the window is ignored.
+    iterations : int
+        Most centroid passes (the window moving to each new centre's pixel).
+    core : float, optional
+        Weigh only the pixels within one pixel (8-neighbours) of the dot's core, those darker than
+        this share of the peak: the dot and its blurred rim, without the fainter crease or shading
+        it touches beyond that (its pixels above :data:`CENTROID_THRESHOLD` would pull the centre
+        toward it). None: all of the dot's blob.
 
     Returns
     -------
@@ -458,6 +480,8 @@ def refine_markers(
                 blob[fainter] = _centre_blobs(mask, half, forbid=apart[fainter])
                 peak[fainter] = own[fainter]
             wts = np.maximum(np.where(blob, dark, 0.0) - CENTROID_THRESHOLD * peak[:, None], 0.0)
+        if core is not None:
+            wts = _near_core(wts, (core - CENTROID_THRESHOLD) * peak, half)
         sw = wts.sum(axis=1)
         good = (peak > 0) & (sw > 0)
         # row by row (einsum), not a matrix product, whose sums depend on the batch: a dot's

@@ -138,6 +138,14 @@ MIN_POSE_SPREAD = 0.25
 UNSTABLE_POSE_WEIGHT = 0.25
 
 
+#: A tracked dot's core (:func:`tracking.markers.refine_markers`, ``core``): the pixels darker than
+#: this share of its peak darkness, half of it, the edge of a uniform dot however blurred. Its
+#: centroid weighs the core and the pixel ring around it (the blurred rim), not the fainter crease
+#: or shading that touches the dot beyond that: the lid crease at an inner eye corner, the nose
+#: wing's shadow beside a nostril dot as the head turns, which pulled the centre 1-1.5 px.
+DOT_CORE_LEVEL = 0.5
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
     """Settings of :class:`FaceTracker` (all keyword, all with working defaults).
@@ -168,6 +176,8 @@ class TrackerConfig:
         the neutral, where the target has a mesh).
     max_snap_px : float
         Largest correction of the LK position by the dot's centroid; more means LK slid off the dot.
+    dot_core : float or None
+        Centre each dot on its core and rim only (:data:`DOT_CORE_LEVEL`); None: on its whole blob.
     search_radius_iod : float
         How far from its prediction a lost marker is looked for, in IODs.
     max_jump_iod : float
@@ -194,6 +204,7 @@ class TrackerConfig:
     min_contrast_ratio: float = 0.45
     area_ratio: tuple[float, float] = (0.35, 2.0)
     max_snap_px: float = 2.0
+    dot_core: float | None = DOT_CORE_LEVEL
     search_radius_iod: float = 0.15
     max_jump_iod: float = 0.08
     camera_distance_iod: float = CAMERA_DISTANCE_IOD
@@ -339,7 +350,7 @@ class FaceTracker:
         detected = pts.copy()
         nearest = _nearest_others(pts)
         for _ in range(10):
-            new, contrast, area = refine_markers(channel, pts, radius_px=radius, others=pts[nearest])
+            new, contrast, area = refine_markers(channel, pts, radius_px=radius, others=pts[nearest], core=cfg.dot_core)
             ok = np.all(np.isfinite(new), axis=1)
             done = np.array_equal(new[ok], pts[ok])
             pts = np.where(ok[:, None], new, pts)
@@ -447,7 +458,8 @@ class FaceTracker:
             est[idx] = moved
             # one centroid pass: LK lands within a pixel, and the window holds the dot from there
             refined, contrast, area = refine_markers(
-                channel, moved, radius_px=perf.radius[idx], others=est[perf.nearest[idx]], iterations=1
+                channel, moved, radius_px=perf.radius[idx], others=est[perf.nearest[idx]], iterations=1,
+                core=cfg.dot_core,
             )
             snap = np.linalg.norm(refined - moved, axis=1)
             # the light on the face: the dots' median darkness against their neutral one
@@ -708,7 +720,7 @@ class FaceTracker:
         near = np.where(found[perf.nearest[i], None], pos[perf.nearest[i]], FAR)
         c, contrast, area = refine_markers(
             channel, points, radius_px=float(perf.radius[i]), others=np.repeat(near[None], len(points), axis=0),
-            iterations=SEARCH_REFINE_ITERATIONS,
+            iterations=SEARCH_REFINE_ITERATIONS, core=self.config.dot_core,
         )
         ok = np.all(np.isfinite(c), axis=1) & self._dot_ok(np.full(len(points), i), contrast, area)
         # a dot that opens into a dark region (beside the open mouth, or a notch of the background
