@@ -183,3 +183,39 @@ def test_a_hidden_marker_does_not_take_a_notch_of_the_background_for_its_dot(cle
             assert not result.found[j], k  # the notch is no dot
         elif k >= 9:
             assert result.found[j] and np.linalg.norm(result.markers[j] - f.markers[j]) < 1.0, k  # METRICS: found again
+
+
+def _shade_beside(image, xy, radius, share):
+    """Paint a 15 x 10 px shade a pixel past the right rim of the dot at ``xy``, ``share`` as dark
+    as the dot against the skin around it (darker than half of it: it joins the dot's core)."""
+    ix, iy = (int(round(v)) for v in xy)
+    g = image.astype(np.float64)
+    skin = np.median(g[iy - 12 : iy + 13, ix - 12 : ix + 13].reshape(-1, 3), axis=0)
+    x0 = int(np.ceil(xy[0] + radius + 1.0))
+    image[iy - 7 : iy + 8, x0 : x0 + 10] = np.clip(skin - share * (skin - g[iy, ix]), 0, 255).astype(np.uint8)
+
+
+def test_a_dot_merged_with_a_shade_darker_than_half_of_it_stays_centred(monkeypatch):
+    """A shade 0.6 as dark as the dot appears beside it (a shaded lid beside an inner eye corner's
+    dot as the head turns): the dot's core grows past its size, and the tracker centres it on its
+    core cut higher, which the shade does not reach; without that it is pulled up to a pixel."""
+    config = SynthConfig(size=SIZE, frames=16, seed=11, nuisances=frozenset())
+    render = DotFaceRenderer(DEFAULT_FP_LAYOUT, config.size, seed=config.seed)
+    frames = list(make_scene(config, render_frame=render).frames())
+    j = fp_index("cheek_l")
+
+    def worst():
+        tracker = FaceTracker(GenericTarget(), config=TrackerConfig(smoothing=None))
+        errors = []
+        for k, f in enumerate(frames):
+            image = f.image.copy()
+            if k >= 4:
+                _shade_beside(image, f.markers[j], render.dot_radius_px, 0.6)
+            result = tracker.process(image, f.t)
+            if k >= 5:
+                errors.append(np.linalg.norm(result.markers[j] - f.markers[j]))
+        return max(errors)
+
+    assert worst() < 0.1
+    monkeypatch.setattr("tracking.tracker.MERGED_AREA_RATIO", np.inf)
+    assert worst() > 0.5

@@ -144,6 +144,14 @@ UNSTABLE_POSE_WEIGHT = 0.25
 #: or shading that touches the dot beyond that: the lid crease at an inner eye corner, the nose
 #: wing's shadow beside a nostril dot as the head turns, which pulled the centre 1-1.5 px.
 DOT_CORE_LEVEL = 0.5
+#: A tracked dot whose core has grown past this share of its neutral size (times its expected
+#: foreshortening) has merged with a region darker than half of it: dots tracked within 0.5 px
+#: stay within 0.89-1.18 of it (5th-95th percentiles, 20 GL benchmark videos), and the inner eye
+#: corner pulled 2 px toward the shaded lid beside it (seed 5023) measured 1.5-1.8.
+MERGED_AREA_RATIO = 1.3
+#: ... and it is centred on its core cut at this share of its peak instead: the dot's inner part
+#: (a core cut higher, at 0.8, loses faint dots to sensor noise).
+MERGED_CORE_LEVEL = 0.7
 
 
 @dataclass(frozen=True)
@@ -461,6 +469,18 @@ class FaceTracker:
                 channel, moved, radius_px=perf.radius[idx], others=est[perf.nearest[idx]], iterations=1,
                 core=cfg.dot_core,
             )
+            if cfg.dot_core is not None:
+                # a dot grown past its size has merged with a shadow or crease darker than half of
+                # it: its centre from a core cut at a higher level, apart from that (its size and
+                # darkness, for the checks below, stay those of the first pass, as on the neutral)
+                merged = np.flatnonzero(area > MERGED_AREA_RATIO * perf.area[idx] * self._foreshortening[idx])
+                if len(merged):
+                    again = refine_markers(
+                        channel, moved[merged], radius_px=perf.radius[idx], others=est[perf.nearest[idx[merged]]],
+                        iterations=1, core=MERGED_CORE_LEVEL,
+                    )[0]
+                    fine = np.all(np.isfinite(again), axis=1)
+                    refined[merged[fine]] = again[fine]
             snap = np.linalg.norm(refined - moved, axis=1)
             # the light on the face: the dots' median darkness against their neutral one
             lit = ok & (contrast > 0)
