@@ -68,6 +68,10 @@ ANCHORED_SCHEDULE = ((100.0, 0.01, 3), (30.0, 0.01, 3), (10.0, 0.01, 3), (3.0, 0
 #: variants): the same FP error (median 2.48 -> 2.49 %, p90 3.61 -> 3.63 %) in two thirds of the time.
 REFINE_SCHEDULE = ((100.0, 0.0, 2), (30.0, 0.0, 2), (10.0, 0.0, 2), (3.0, 0.0, 2), (1.0, 0.0, 2))
 
+#: Weight of the eye openings' rim anchors in the refinement (rigging.eyes; 0: off), as the
+#: schedule's landmark weight.
+EYE_ANCHOR_WEIGHT = 0.1
+
 #: Confidence below this adds a warning to the report.
 LOW_CONFIDENCE = 0.5
 
@@ -118,6 +122,13 @@ class _RefCache:
         from rigging.features import reference_line_offset
 
         return reference_line_offset(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
+
+    @functools.cached_property
+    def eye_rims(self) -> dict:
+        """The reference's own eye openings (:func:`rigging.eyes.find_eye_rims`)."""
+        from rigging.eyes import find_eye_rims
+
+        return find_eye_rims(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
 
     @property
     def sphere(self) -> dense_mod.SphericalProjector:
@@ -186,6 +197,14 @@ def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
     area = np.bincount(labels, weights=face_areas(v, f), minlength=labels.max() + 1)
     skin = area >= SKIN_AREA_SHARE * area.max()
     return labels, skin
+
+
+def _anchor_shares(n_fp: int, n_eye: int, eye_ratio: float) -> np.ndarray:
+    """Anchor weights for :func:`mesh_nicp` (which divides the schedule's weight by the anchor
+    count) so that the FP anchors together weigh what they would alone and the eye anchors together
+    ``eye_ratio`` times that."""
+    n = n_fp + n_eye
+    return np.r_[np.full(n_fp, n / max(n_fp, 1)), np.full(n_eye, eye_ratio * n / max(n_eye, 1))]
 
 
 def _refined_warps(fv: np.ndarray, ff: np.ndarray, xdef: np.ndarray, iod: float) -> tuple[MeshWarp, MeshWarp]:
@@ -285,6 +304,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     # --- warps -------------------------------------------------------------------------------
     tloc = SurfaceLocator(v, fs)
     used_s = used_vertices(fs, len(v))
+    n_eyes = 0
     if paper:
         if n_land >= 4:
             fwd = RBFWarp(lm.src, lm.tar, kernel="tps", smoothing=1e-3)
@@ -348,19 +368,33 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
 
         fp_lock, locked = lock_features(v, fs, fp_snap, iod, info=feature_info, line_offset=rc.line_offset)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
+        # The eye openings' rims, found on both, hold the lids' margins together (rigging.eyes).
+        eye_s, eye_t = np.zeros((0, 3)), np.zeros((0, 3))
+        if EYE_ANCHOR_WEIGHT > 0:
+            from rigging.eyes import find_eye_rims, rim_anchors
+
+            tar_rims = find_eye_rims(v, fs, fp_snap, iod)
+            n_eyes = sum(r is not None for r in tar_rims.values())
+            eye_s, eye_t = rim_anchors(rc.eye_rims, tar_rims, fwd)
+        reanchor = False
         if len(moved):
             before = fp_snap[moved].copy()
             fp_snap[moved] = tloc.query(fp_lock[moved])[0]
-            if np.linalg.norm(fp_snap[moved] - before, axis=1).max() > REANCHOR_IOD * iod:
-                # A feature (the lip line) was far from where the registration put it, so the dense
-                # registration missed that region too: refine again with the locked FPs as anchors,
-                # so that the weights follow the features as the FPs do.
-                xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, ref.fp_positions[moved],
-                                        fp_snap[moved], iod, tar_vertex_normals=tn_v, schedule=ANCHORED_SCHEDULE)
-                fwd, inv = _refined_warps(fv, ff, xdef, iod)
-                locked_pos = fp_snap[moved]
-                fp_snap = tloc.query(fwd(ref.fp_positions))[0]
-                fp_snap[moved] = locked_pos
+            # A feature (the lip line) far from where the registration put it: the dense
+            # registration missed that region too, so refine again with the locked FPs as anchors,
+            # so that the weights follow the features as the FPs do.
+            reanchor = np.linalg.norm(fp_snap[moved] - before, axis=1).max() > REANCHOR_IOD * iod
+        fp_moved = moved if reanchor else moved[:0]
+        if len(fp_moved) or len(eye_s):
+            a_w = ANCHORED_SCHEDULE[0][1]
+            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[fp_moved], eye_s]),
+                                    np.vstack([fp_snap[fp_moved], eye_t]), iod, tar_vertex_normals=tn_v,
+                                    schedule=ANCHORED_SCHEDULE,
+                                    anchor_weights=_anchor_shares(len(fp_moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w))
+            fwd, inv = _refined_warps(fv, ff, xdef, iod)
+            locked_pos = fp_snap[moved]
+            fp_snap = tloc.query(fwd(ref.fp_positions))[0]
+            fp_snap[moved] = locked_pos
     done("fps")
 
     # --- dense -------------------------------------------------------------------------------
@@ -427,6 +461,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "lip_vertices_swapped": int(n_lip),
         "rigid_parts": rigid_parts,
         "projection": projection,
+        "eye_openings": int(n_eyes),
     }
     debug = {"sim": sim, "landmarks": lm, "tdepth": tdepth, "warped": warped, "inside": inside, "fwd": fwd,
              "ref_cache": rc, "fp_ref_frame": fp_snap, "target_ref_frame": v, "skin_faces": fs}

@@ -138,6 +138,14 @@ NICP_SCHEDULE = ((100.0, 0.0, 3), (30.0, 0.0, 3), (10.0, 0.0, 3), (3.0, 0.0, 3),
 #: experiment, see the measurement before changing it).
 NICP_EXACT_LAST = True
 
+#: The fast pairing takes, among the target's 8 vertices nearest a reference vertex, the one whose
+#: normal agrees best: a normal mismatch ``1 - cos`` costs as much as this (IOD) times it of
+#: distance (0: the nearest vertex). Without it, a fold (a lid's margin) pairs with the skin beside
+#: it and slides. Measured on 120 fresh targets (seeds 9000-9019 x 6 variants, 0 -> 0.1): FP median
+#: 2.07 -> 2.06 %, p90 3.22 -> 3.18 %, weight error 0.051 -> 0.050, deformation ratio 1.30 -> 1.28,
+#: lip bleed 161 -> 156; 0.3 measured the same as 0.1 on dev faces.
+NICP_COMPAT_MU_IOD = 0.1
+
 
 def _edges(faces: np.ndarray) -> np.ndarray:
     return unique_edges(faces)[0]
@@ -325,8 +333,18 @@ class _VertexPlanes:
         self.n = vn[self.ids]
         self.boundary = _boundary(f, len(v))[1][self.ids]
 
-    def query(self, x: np.ndarray):
-        d, j = self.tree.query(x)
+    def query(self, x: np.ndarray, nx: np.ndarray | None = None, mu: float = 0.0, k: int = 8):
+        """Pairs for the points ``x`` (n, 3): (closest points, their normals, distances, on the
+        target's boundary, distance to the vertex used). With ``nx`` (the points' normals) and
+        ``mu`` > 0: the vertex among the ``k`` nearest minimising ``d^2 + (mu (1 - cos))^2``."""
+        if mu > 0 and nx is not None:
+            dk, jk = self.tree.query(x, k=k)
+            cost = dk ** 2 + (mu * (1.0 - (self.n[jk] * nx[:, None, :]).sum(2))) ** 2
+            b = np.argmin(cost, axis=1)
+            r = np.arange(len(x))
+            d, j = dk[r, b], jk[r, b]
+        else:
+            d, j = self.tree.query(x)
         n = self.n[j]
         cl = x - ((x - self.p[j]) * n).sum(1, keepdims=True) * n
         return cl, n, np.linalg.norm(cl - x, axis=1), self.boundary[j], d
@@ -336,7 +354,8 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
               tar_face_normals: np.ndarray, tar_pts: np.ndarray, tar_normals: np.ndarray,
               anchors_src: np.ndarray, anchors_tar: np.ndarray, iod: float, *,
               schedule=NICP_SCHEDULE, reverse_weight: float = 0.5, bending: bool = False, fast: bool = True,
-              tar_vertex_normals: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+              tar_vertex_normals: np.ndarray | None = None, anchor_weights: np.ndarray | None = None
+              ) -> tuple[np.ndarray, float]:
     """Deform the reference face mesh ``(ref_v, ref_f)``, starting at ``x0``, onto the target.
 
     Minimises  sum_i w_i |x_i - c_i|^2 + reverse pairs + beta sum_l |B_l x - t_l|^2
@@ -347,6 +366,8 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
 
     ``tar_vertex_normals`` (optional): the target's unit vertex normals
     (:func:`rigging.geometry.vertex_normals` of the locator's mesh), if the caller has them.
+    ``anchor_weights`` (optional, (len(anchors_src),)): each anchor's weight relative to the
+    others (default all 1); the schedule's landmark weight scales them all.
 
     Returns (deformed vertices (n, 3), median closest distance / iod).
     """
@@ -364,10 +385,11 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         rows = np.repeat(np.arange(keep.sum()), 3)
         bm = sp.csr_matrix((abary[keep].ravel(), (rows, ref_f[atri[keep]].ravel())), shape=(keep.sum(), n))
         at = anchors_tar[keep]
+        aw = np.ones(int(keep.sum())) if anchor_weights is None else np.asarray(anchor_weights, dtype=np.float64)[keep]
     else:
-        bm, at = sp.csr_matrix((0, n)), np.zeros((0, 3))
-    btb = (bm.T @ bm).tocsr()
-    bta = bm.T @ at
+        bm, at, aw = sp.csr_matrix((0, n)), np.zeros((0, 3)), np.zeros(0)
+    btb = (bm.T @ sp.diags(aw) @ bm).tocsr()
+    bta = bm.T @ (aw[:, None] * at)
     x = x0.copy()
     lim = MAX_PAIR_DISTANCE * iod
     steps = [(a, b) for a, b, k in schedule for _ in range(k)]
@@ -383,7 +405,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         nx = vf @ fn
         nx /= np.linalg.norm(nx, axis=1, keepdims=True) + 1e-30
         if planes is not None and (it < len(steps) - 1 or not NICP_EXACT_LAST):
-            cl, tn, d, on_b, dv = planes.query(x)
+            cl, tn, d, on_b, dv = planes.query(x, nx, NICP_COMPAT_MU_IOD * iod)
             cos = (tn * nx).sum(1)
             w = ((dv < lim) & (cos > MIN_NORMAL_COS) & ~on_b).astype(np.float64)
         else:

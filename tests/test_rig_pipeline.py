@@ -177,3 +177,33 @@ def test_cli_bad_input_exit_2_and_nothing_written(tmp_path, capsys):
     assert not out.exists()
     err = capsys.readouterr().err
     assert "bad.obj" in err and err.count("\n") == 1
+
+
+def _unit_error(face, dense, unit):
+    """METRICS.md's deformation error of one expression unit: skinned by ``dense`` against the truth."""
+    disp = np.vstack([np.zeros((1, 3)), face.fp_expression_offsets[unit]])
+    skinned = face.vertices + dense @ disp
+    truth = face.expressions[unit]
+    motion = np.linalg.norm(truth - face.vertices, axis=1)
+    m = motion > 0.05 * motion.max()
+    return float(np.linalg.norm(skinned[m] - truth[m], axis=1).mean() / motion[m].mean())
+
+
+def test_eye_openings_hold_the_lids(faces, reference, monkeypatch):
+    """Both eye openings are found on every fixture face, and their rims make the lids' weights
+    better: the eye-closure deformation (as a ratio to the true weights') falls on each face
+    (measured 1.23 -> 1.17, 2.69 -> 1.59, 1.41 -> 1.34, 1.52 -> 1.35)."""
+    from rigging import pipeline as P
+
+    ratios = {}
+    for w in (P.EYE_ANCHOR_WEIGHT, 0.0):
+        monkeypatch.setattr(P, "EYE_ANCHOR_WEIGHT", w)
+        for face in faces:
+            r = P.rig(_mesh(face.vertices, face.faces), reference)
+            assert r.report["eye_openings"] == (2 if w > 0 else 0), face.name
+            unit = "eye-right-closure"
+            ratios.setdefault(w > 0, []).append(_unit_error(face, r.rig.dense_weights(), unit)
+                                                 / _unit_error(face, face.weights_true, unit))
+    on, off = np.array(ratios[True]), np.array(ratios[False])
+    assert (on < off).all(), (on, off)
+    assert on.mean() < 1.5, on
