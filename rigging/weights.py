@@ -104,12 +104,21 @@ LIP_CONTACT_NY = 0.7
 #: on 240 fresh targets (40 seeds x 6 variants) 238 -> 212, FPs unchanged.
 LIP_SLIT_DY_IOD = 0.015
 LIP_SLIT_NY = 0.3
+#: Each lip FP's geodesics start at the nearest vertex on its own side of the lip line by at least
+#: this much (IOD), on a front-facing surface, if one is within :data:`LIP_SEED_MAX_IOD` of it: an
+#: FP a little off (at the slit) would otherwise start them on the other lip. Fixed the two
+#: unremeshed targets that bled on 240 fresh ones (seeds 7000-7039: seed7034/base, 4 vertices, its
+#: lower-lip FPs 7 % IOD high; seed7017/face_mask, 6); lip bleed on 120 other fresh targets
+#: (9100-9119 x 6 variants) unchanged at 80, all at remeshed slits.
+LIP_SEED_DY_IOD = 0.02
+LIP_SEED_MAX_IOD = 0.1
 #: The geodesic search covers the target vertices within this distance (IOD) of the lip FPs.
 LIP_REGION_IOD = 0.6
 
 
 def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray, iod: float, *,
-              region_iod: float = LIP_REGION_IOD) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              region_iod: float = LIP_REGION_IOD, lip_line: np.ndarray | None = None,
+              normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Geodesic distances from the upper and from the lower lip FPs on the target's mouth region.
 
     Returns (vertex ids (k,), g_upper (k,), g_lower (k,)): the vertices within ``region_iod`` of a
@@ -117,6 +126,9 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
     inside the region) to the nearest upper-lip FP and to the nearest lower-lip FP, in IODs; inf where
     unreachable. The lips are separated by the mouth slit, so the paths between them go round the
     corners.
+
+    With ``lip_line`` ((k, 2) as in :func:`resolve_lip_conflicts`), each FP's paths start on its
+    own lip's side of the line (:data:`LIP_SEED_DY_IOD`; front-facing where ``normals`` are given).
     """
     from scipy.spatial import cKDTree
 
@@ -141,6 +153,20 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
     reached = np.unique(lf)
     _, nn = cKDTree(v[near][reached]).query(lips)
     src = reached[nn]
+    if lip_line is not None and len(lip_line) >= 2 and LIP_SEED_DY_IOD > 0:
+        # Seed each lip's paths on its own side of the lip line, on a front-facing surface: an FP
+        # a little off (at the slit) would otherwise start the other lip's paths.
+        vr = v[near][reached]
+        dy = vr[:, 1] - np.interp(vr[:, 0], lip_line[:, 0], lip_line[:, 1])
+        front = np.ones(len(vr), bool) if normals is None else np.asarray(normals)[near][reached][:, 2] > 0.3
+        k = len(_UPPER)
+        for i in range(len(lips)):
+            ok = front & ((dy > LIP_SEED_DY_IOD * iod) if i < k else (dy < -LIP_SEED_DY_IOD * iod))
+            if ok.any():
+                cand = np.flatnonzero(ok)
+                j = cand[np.argmin(((vr[cand] - lips[i]) ** 2).sum(1))]
+                if np.linalg.norm(vr[j] - lips[i]) < LIP_SEED_MAX_IOD * iod:
+                    src[i] = reached[j]
     k = len(_UPPER)
     su, sl = src[:k], src[k:]
     gu = dijkstra(g, directed=False, indices=su, limit=2 * region_iod * iod, min_only=True)
@@ -193,7 +219,7 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
         return dense, 0
     w = dense[touched].copy()
     wu, wl = w[:, _UPPER].sum(1), w[:, _LOWER].sum(1)
-    near, gu, gl = lip_sides(vertices, faces, fp_positions, iod)
+    near, gu, gl = lip_sides(vertices, faces, fp_positions, iod, lip_line=lip_line, normals=normals)
     pos = np.full(len(vertices), -1, dtype=np.int64)
     pos[near] = np.arange(len(near))
     upper = wu >= wl  # where the geodesics do not decide: the side holding more lip weight

@@ -246,6 +246,30 @@ def test_surface_facing_decides_at_the_lip_line_over_the_geodesics():
     assert out[higher][:, lo].sum() == 0.0 and out[higher][:, up].sum() > 0.0
 
 
+def test_lip_geodesics_start_on_their_own_side_of_the_lip_line(monkeypatch):
+    """The lower-lip FPs sit just above the slit, on the upper lip (a registration a little off):
+    their geodesics would start on the upper lip and claim it. With the lip line, each FP's paths
+    start on its own lip's side of it."""
+    from rigging import weights as W
+    from rigging.rig import LOWER_LIP_FPS, UPPER_LIP_FPS, fp_index
+
+    v, f, fp = _mouth_grid()
+    for name in LOWER_LIP_FPS:
+        fp[fp_index(name), 1] = 0.03
+    for name in UPPER_LIP_FPS:  # a tall upper lip: its FPs well above the slit
+        fp[fp_index(name), 1] = 0.25
+    up, lo, d = _random_lip_weights(len(v), seed=13)
+    line = np.array([[-0.8, 0.0], [0.0, 0.0], [0.8, 0.0]])
+    upper = (v[:, 1] > 0) & (np.abs(v[:, 0]) < 0.6) & (v[:, 1] < 0.3)
+    wrong = {}
+    for seed_dy in (0.0, W.LIP_SEED_DY_IOD):
+        monkeypatch.setattr(W, "LIP_SEED_DY_IOD", seed_dy)
+        out, _ = W.resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0, lip_line=line)
+        wrong[seed_dy] = int((out[upper][:, lo].sum(1) > 0).sum())
+    assert wrong[0.0] > 20, wrong  # the test can fail: seeded at the FPs, the upper lip goes wrong
+    assert wrong[W.LIP_SEED_DY_IOD] == 0, wrong
+
+
 def test_transfer_weights_keeps_outside_on_head_and_subset_rows_only():
     from rigging.weights import transfer_weights
 
