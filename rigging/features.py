@@ -79,6 +79,11 @@ CORNER_MAX_DEPTH_IOD = 0.05
 LINE_OFFSET_IOD = -0.016
 #: The mouth follows its lip line only when the warp missed it by more than this (IOD).
 SHIFT_MIN_IOD = 0.03
+#: ... unless that would put the upper lip's midpoint less than this far (IOD) below the nose tip:
+#: then the crease found is the nose's base (on 100 generated faces the least drop from the nose
+#: tip to the upper lip was 0.098 IOD, the median 0.26; seed 9016 decimated shifted its mouth
+#: 0.23 IOD up onto the nose base, FP error 9.0 %).
+NOSE_GAP_MIN_IOD = 0.06
 #: The FPs that move with the lip line.
 MOUTH_FPS = ("mouth_corner_l", "mouth_corner_r", "lip_upper_mid", "lip_lower_mid", "lip_upper_l", "lip_upper_r",
              "lip_lower_l", "lip_lower_r")
@@ -391,7 +396,9 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
         line_y = img.xy(rows[jm - cols[0]], jm)[1]
         offset = LINE_OFFSET_IOD if line_offset is None else line_offset
         shift = line_y - (mid[1] + offset * iod)
-        if SHIFT_MIN_IOD * iod < abs(shift) < LINE_MAX_MOVE_IOD * iod:
+        # A crease this close below the nose tip is the nose's base, not the lips'.
+        below_nose = fp[fp_index("nose_tip"), 1] - (fp[fp_index("lip_upper_mid"), 1] + shift)
+        if SHIFT_MIN_IOD * iod < abs(shift) < LINE_MAX_MOVE_IOD * iod and below_nose > NOSE_GAP_MIN_IOD * iod:
             for n in MOUTH_FPS:
                 fp[fp_index(n), 1] += shift
                 found[n] = True

@@ -84,6 +84,25 @@ def test_mouth_missed_by_a_lip_height_follows_the_lip_line():
         assert abs(new[fp_index(name), 1] - y) < 0.05 * IOD, (name, new[fp_index(name)])
 
 
+def test_crease_just_below_the_nose_tip_is_not_the_lip_line():
+    """The only wide crease lies 0.15 IOD above the warped mouth but just below the nose tip: it is
+    the nose's base, so the mouth is not moved onto it."""
+    v, f = _slit_mesh()
+    fp0 = _fps_near(v, f, np.random.default_rng(6))
+    mouth = [fp_index(n) for n in F.MOUTH_FPS]
+    for nose_y, moved in ((0.03, False), (0.2, True)):
+        fp = fp0.copy()
+        fp[mouth, 1] -= 0.15 * IOD
+        fp[fp_index("nose_tip"), :2] = (0.0, nose_y * IOD)
+        fp = SurfaceLocator(v, f).query(fp)[0]
+        new, found = F.lock_features(v, f, fp, IOD)
+        mid = new[fp_index("lip_upper_mid"), 1]
+        if moved:
+            assert found["lip_upper_mid"] and abs(mid - 0.02) < 0.05 * IOD, (nose_y, mid)
+        else:
+            assert not found["lip_upper_mid"] and mid == fp[fp_index("lip_upper_mid"), 1], (nose_y, mid)
+
+
 def test_lip_line_goes_on_through_a_weak_stretch():
     """The crease is too shallow for 0.06 IOD on the left (a coarse mesh's lip line between its
     vertices): it is followed through, and the left corner is still the crease's true end."""
