@@ -5,8 +5,9 @@
 
 Prints, for easyrig (``paper`` and ``full``) and the baselines (a) similarity alignment plus
 closest-point transfer and (b) trimesh's ``nricp_amberg`` with no landmarks: FP error over the IOD
-(median / p90 / max), the paper's error, weight error, deformation ratio, lip bleed (METRICS.md);
-then time per stage and peak memory at about 1k, 12k, 50k and 200k triangles.
+(median / p90 / max), the paper's error, weight error, deformation ratio, lip bleed (METRICS.md) and
+how many of its vertices touch the other lip on the unremeshed face (``touching``: closer to it than
+half the mesh's edge length there, so that no mesh-based rule can tell their lip); then time per stage and peak memory at about 1k, 12k, 50k and 200k triangles.
 """
 from __future__ import annotations
 
@@ -81,14 +82,43 @@ _UP = np.array([fp_index(n) + 1 for n in UPPER_LIP_FPS])
 _LO = np.array([fp_index(n) + 1 for n in LOWER_LIP_FPS])
 
 
-def lip_bleed(dense_pred, dense_true) -> int:
-    """Vertices of one lip (true weight from that lip's FPs > 0.2, none from the other's) holding more
-    than 5 % weight from the other lip's FPs."""
+def bleeding(dense_pred, dense_true) -> np.ndarray:
+    """(n,) bool: vertices of one lip (true weight from that lip's FPs > 0.2, none from the other's)
+    holding more than 5 % weight from the other lip's FPs."""
     tu, tl = dense_true[:, _UP].sum(1), dense_true[:, _LO].sum(1)
     pu, pl = dense_pred[:, _UP].sum(1), dense_pred[:, _LO].sum(1)
     upper = (tu > 0.2) & (tl < 1e-6)
     lower = (tl > 0.2) & (tu < 1e-6)
-    return int(((upper & (pl > 0.05)) | (lower & (pu > 0.05))).sum())
+    return (upper & (pl > 0.05)) | (lower & (pu > 0.05))
+
+
+def lip_bleed(dense_pred, dense_true) -> int:
+    """Lip bleed (METRICS.md): the number of :func:`bleeding` vertices."""
+    return int(bleeding(dense_pred, dense_true).sum())
+
+
+#: A lip vertex closer to the other lip's surface on the unremeshed face than this share of the
+#: mesh's own edge length at the lips touches it: its mesh cannot tell which lip it is on (where a
+#: remesher welded the slit, its true lip is decided by a fraction of a millimetre).
+CONTACT_EDGE_SHARE = 0.5
+
+
+def lip_edge_length(face) -> float:
+    """Median length (over the IOD) of the mesh's edges at lip vertices."""
+    lip = (face.weights_true[:, np.r_[_UP, _LO]].sum(1) > 0.2)
+    f = face.faces[lip[face.faces].any(1)]
+    if len(f) == 0:
+        return 0.0
+    e = np.linalg.norm(face.vertices[f] - face.vertices[np.roll(f, 1, axis=1)], axis=2)
+    return float(np.median(e) / face.iod_true)
+
+
+def contact_bleed(dense_pred, face) -> int:
+    """How many of the lip bleed's vertices touch the other lip (:data:`CONTACT_EDGE_SHARE`)."""
+    if face.lip_gap is None:
+        return 0
+    near = face.lip_gap < CONTACT_EDGE_SHARE * lip_edge_length(face)
+    return int((bleeding(dense_pred, face.weights_true) & near).sum())
 
 
 # --------------------------------------------------------------------------------- baselines
@@ -146,7 +176,7 @@ def baseline_nricp(ref: Rig, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, 
 # --------------------------------------------------------------------------------- runs
 
 def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
-    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "bleed": [], "time": [], "names": [], "per_fp": []} for m in methods}
+    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "bleed": [], "contact": [], "time": [], "names": [], "per_fp": []} for m in methods}
     for face in faces:
         mesh = Mesh(face.vertices, face.faces)
         for m in methods:
@@ -166,6 +196,7 @@ def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
             e["weight"].append(weight_error(dense, face.weights_true))
             e["deform"].extend(deformation_ratios(face, dense))
             e["bleed"].append(lip_bleed(dense, face.weights_true))
+            e["contact"].append(contact_bleed(dense, face))
             e["time"].append(dt)
             e["names"].append(face.name)
         print(f"  {face.name}: " + "  ".join(f"{m} {res[m]['fp'][-1] * 100:.1f}%" for m in methods), flush=True)
@@ -175,12 +206,12 @@ def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
 def print_accuracy(res) -> None:
     print()
     print(f"{'method':<11} {'n':>4} {'FP med %':>9} {'p90 %':>7} {'max %':>7} {'paper err':>9} {'weight err':>10} "
-          f"{'deform':>7} {'lip bleed':>9} {'s/face':>7}")
+          f"{'deform':>7} {'lip bleed':>9} {'touching':>8} {'s/face':>7}")
     for m, e in res.items():
         fp = np.array(e["fp"]) * 100
         print(f"{m:<11} {len(fp):>4} {np.median(fp):>9.2f} {np.quantile(fp, 0.9):>7.2f} {fp.max():>7.2f} "
               f"{np.median(e['paper']):>9.3f} {np.mean(e['weight']):>10.3f} {np.median(e['deform']):>7.2f} "
-              f"{int(np.sum(e['bleed'])):>9d} {np.median(e['time']):>7.2f}")
+              f"{int(np.sum(e['bleed'])):>9d} {int(np.sum(e['contact'])):>8d} {np.median(e['time']):>7.2f}")
     worst = {m: e["names"][int(np.argmax(e["fp"]))] for m, e in res.items()}
     print("worst face per method:", worst)
 

@@ -169,6 +169,25 @@ def test_remeshed_truth_is_the_interpolation_at_the_closest_point(variants, face
     np.testing.assert_allclose(v.weights_true[same], expected_w[same], atol=1e-9)
 
 
+@pytest.mark.parametrize("name", ["base", "decimated_2k/mm_shifted", "face_mask/m"])
+def test_lip_gap_is_the_distance_to_the_other_lip(variants, face, name):
+    """lip_gap: on lip vertices only, the distance (over the IOD) to the base face's other lip,
+    checked against a brute-force closest vertex of that lip (an upper bound of the distance)."""
+    f = face if name == "base" else variants[name]
+    upper, lower = evalfaces.lip_sets(f.weights_true)
+    gap = f.lip_gap
+    assert upper.sum() > 20 and lower.sum() > 20
+    assert np.isinf(gap[~(upper | lower)]).all() and np.isfinite(gap[upper | lower]).all()
+    b_up, b_lo = evalfaces.lip_sets(face.weights_true)
+    v = f.to_reference_frame(f.vertices)
+    for mine, other in ((upper, b_lo), (lower, b_up)):
+        near_vertex = cKDTree(face.vertices[other]).query(v[mine])[0] / face.iod_true
+        assert (gap[mine] <= near_vertex + 1e-9).all()
+        assert np.median(near_vertex - gap[mine]) < 0.02  # and not much below it
+    # The lips touch along the closed mouth: some vertices are within a millimetre of the other lip.
+    assert (gap < 0.01).sum() >= 5
+
+
 def test_decimated_has_about_2k_triangles(variants):
     assert 1800 <= len(variants["decimated_2k/m"].faces) <= 2100
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse
 
-from rigging.rig import FP_NAMES, JOINT_NAMES, MAX_INFLUENCES, Rig, fp_index
+from rigging.rig import FP_NAMES, JOINT_NAMES, LOWER_LIP_FPS, MAX_INFLUENCES, UPPER_LIP_FPS, Rig, fp_index
 from tools import makehuman, remesh
 
 # ---------------------------------------------------------------------------------------------
@@ -140,6 +140,12 @@ class EvalFace:
         The MakeHuman targets (paths in the wheel) and weights that made the face.
     hm08_ids : (n,) int64 or None
         The hm08 vertex of each vertex where the topology is hm08's (base, crops, shoulders).
+    lip_gap : (n,) float64 or None
+        For a vertex of one lip (true weight from that lip's FPs over 0.2 and none from the other's):
+        its distance, over :attr:`iod_true`, to the base face's surface of the other lip (triangles
+        whose three corners belong to the other lip); inf for the other vertices. Where a remesher
+        welded the mouth slit, a vertex's true lip is decided by a fraction of a millimetre
+        (:func:`lip_gaps`).
     """
 
     name: str
@@ -158,6 +164,7 @@ class EvalFace:
     ethnicity: str = ""
     shape_weights: dict[str, float] = dataclasses.field(default_factory=dict)
     hm08_ids: np.ndarray | None = None
+    lip_gap: np.ndarray | None = None
 
     @property
     def mesh_variant(self) -> str:
@@ -465,13 +472,15 @@ def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float 
     fp = anchors @ verts
     weights = ref.dense_weights()
     weights /= weights.sum(axis=1, keepdims=True)  # rig files store float32: exact sums in float64
-    return EvalFace(
+    face = EvalFace(
         name=f"seed{seed}/base/m", vertices=verts, faces=faces, fp_true=fp, iod_true=_iod(fp),
         weights_true=weights, expressions=expressions, fp_expression_offsets=offsets,
         units_scale=1.0, transform=np.eye(4), variant="base/m", seed=int(seed),
         source=scipy.sparse.identity(len(verts), format="csr"), ethnicity=ethnicity,
         shape_weights=targets, hm08_ids=ids.copy(),
     )
+    face.lip_gap = lip_gaps(face, verts, weights)
+    return face
 
 
 def _check_reference(ref: Rig) -> None:
@@ -581,7 +590,33 @@ def _assemble(face, variant, mesh, displacement, transform) -> EvalFace:
         units_scale=float(np.cbrt(np.linalg.det(a))), transform=transform, variant=variant, seed=face.seed,
         source=source, ethnicity=face.ethnicity, shape_weights=dict(face.shape_weights),
         hm08_ids=None if hm08_ids is None else hm08_ids.copy(),
+        lip_gap=lip_gaps(face, verts, weights),
     )
+
+
+def lip_sets(weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(upper, lower) boolean masks of the vertices of each lip: true weight from that lip's FPs
+    over 0.2 and none from the other's (the lip bleed metric's definition, METRICS.md)."""
+    up = [fp_index(n) + 1 for n in UPPER_LIP_FPS]
+    lo = [fp_index(n) + 1 for n in LOWER_LIP_FPS]
+    tu, tl = weights[:, up].sum(1), weights[:, lo].sum(1)
+    return (tu > 0.2) & (tl < 1e-6), (tl > 0.2) & (tu < 1e-6)
+
+
+def lip_gaps(base: EvalFace, verts: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(n,) each lip vertex's distance (over the IOD) to the base face's other lip; inf elsewhere.
+
+    ``verts`` are in the base face's frame (reference metres) and ``weights`` are their true weights.
+    """
+    gap = np.full(len(verts), np.inf)
+    b_up, b_lo = lip_sets(base.weights_true)
+    v_up, v_lo = lip_sets(weights)
+    for mine, other in ((v_up, b_lo), (v_lo, b_up)):
+        tris = base.faces[other[base.faces].all(1)]
+        if mine.any() and len(tris):
+            _, _, _, d = remesh.closest_point_on_mesh(base.vertices, tris, verts[mine])
+            gap[mine] = d / base.iod_true
+    return gap
 
 
 def _frame_transform(rng: np.random.Generator, scale: float, place: str) -> np.ndarray:
