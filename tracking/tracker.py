@@ -6,8 +6,9 @@
 1. the first frame (or the next one after :meth:`FaceTracker.capture_neutral`) is the neutral:
    markers are detected, assigned to FPs (or by an override), and define the performer's face;
 2. later frames: pyramidal Lucas-Kanade with a forward-backward check moves each marker, and the
-   dot's own sub-pixel centroid (:func:`tracking.markers.refine_markers`) corrects it, so the
-   track does not drift; a marker whose dot is gone (occluded, out of frame) is flagged lost;
+   dot's own sub-pixel centroid (:func:`tracking.markers.refine_markers`, of its core and rim:
+   :data:`DOT_CORE_LEVEL`) corrects it, so the track does not drift; a marker whose dot is gone
+   (occluded, out of frame) is flagged lost;
 3. head pose from the stable markers (:mod:`tracking.headpose`), their 3D layout the target's
    marker sites (:mod:`tracking.sites`); a stable marker the pose fitted without it puts far
    from where it is tracked has drifted off its dot and is flagged lost;
@@ -475,6 +476,7 @@ class FaceTracker:
                 # darkness, for the checks below, stay those of the first pass, as on the neutral)
                 merged = np.flatnonzero(area > MERGED_AREA_RATIO * perf.area[idx] * self._foreshortening[idx])
                 if len(merged):
+                    # (all the radii, as in the first pass: the largest sets the window)
                     again = refine_markers(
                         channel, moved[merged], radius_px=perf.radius[idx], others=est[perf.nearest[idx[merged]]],
                         iterations=1, core=MERGED_CORE_LEVEL,
