@@ -322,15 +322,23 @@ def _centre_blobs(mask: np.ndarray, half: int, forbid: np.ndarray | None = None)
 def _near_core(wts: np.ndarray, level: np.ndarray, half: int) -> np.ndarray:
     """``wts`` (m, nd) of each window's disc pixels, kept only within one pixel (8-neighbours) of
     a pixel whose weight is above ``level`` (m,): the dot's core and its rim."""
-    m = len(wts)
-    if m == 0:
-        return wts
-    flat, _, tile = _blob_geometry(half)
-    side = 2 * half + 1
-    image = np.zeros((m, tile), np.uint8)
-    image[:, flat] = wts > level[:, None]
-    grown = cv2.dilate(image.reshape(-1, side), np.ones((3, 3), np.uint8)).reshape(m, tile)[:, flat]
-    return np.where(grown > 0, wts, 0.0)
+    flat, side = _padded_disc(half)
+    core = np.zeros((len(wts), side * side), bool)
+    core[:, flat] = wts > level[:, None]
+    core = core.reshape(-1, side, side)
+    rows = core[:, :, :-2] | core[:, :, 1:-1] | core[:, :, 2:]  # a 3 x 3 dilation, separably
+    grown = (rows[:, :-2] | rows[:, 1:-1] | rows[:, 2:]).reshape(len(wts), -1)
+    return wts * grown[:, _padded_disc(half, inner=True)[0]]
+
+
+@functools.lru_cache(maxsize=32)
+def _padded_disc(half: int, inner: bool = False) -> tuple[np.ndarray, int]:
+    """Flat indices of the refinement window's disc pixels in its square with a one-pixel margin
+    (side ``2 half + 3``), or with ``inner`` in the square without it (side ``2 half + 1``), and that side."""
+    ox, oy, nd = _window_geometry(half)[:3]
+    side = 2 * half + (1 if inner else 3)
+    shift = half if inner else half + 1
+    return ((oy[:nd] + shift) * side + ox[:nd] + shift).astype(np.int64), side
 
 
 @functools.lru_cache(maxsize=16)
