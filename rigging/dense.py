@@ -252,3 +252,50 @@ def _edge_neighbours(faces: np.ndarray) -> np.ndarray:
     ok = rank < 3
     out[src[ok], 1 + rank[ok]] = dst[ok]
     return out
+
+
+#: Normal-compatible correspondences (:func:`compatible_match`, beyond the paper): a normal
+#: mismatch of ``1 - cos`` costs as much as ``COMPAT_MU_IOD * (1 - cos)`` of distance.
+COMPAT_MU_IOD = 0.05
+#: Candidate triangles per query: those of its nearest surface samples on the mesh.
+COMPAT_K = 16
+#: Queries farther than this (IOD) from the mesh keep the plain projection.
+COMPAT_MAX_IOD = 0.05
+
+
+def compatible_match(points: np.ndarray, normals: np.ndarray, mesh_v: np.ndarray, mesh_f: np.ndarray,
+                     iod: float, *, mu_iod: float | None = None, k: int = COMPAT_K,
+                     max_iod: float = COMPAT_MAX_IOD) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The point of the mesh ``(mesh_v, mesh_f)`` that best matches each point and its normal.
+
+    Among the triangles near each point (those of its ``k`` nearest surface samples), the one
+    minimising ``d^2 + (mu (1 - n . n_tri))^2`` wins, ``d`` the distance to its closest point and
+    ``mu`` :data:`COMPAT_MU_IOD` IODs. Where two sheets touch (closed lips), the closest point can
+    be on the other sheet, facing the other way; this one is not.
+
+    Returns (triangle (k,), barycentric (k, 3), ok (k,) bool: within ``max_iod`` of the mesh).
+    """
+    from rigging.geometry import closest_point_on_triangles
+
+    mu = (COMPAT_MU_IOD if mu_iod is None else mu_iod) * iod
+    p = np.asarray(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    if len(p) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, bool)
+    tv = mesh_v[mesh_f]
+    fn = np.cross(tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-30
+    samples = np.einsum("sk,mkd->msd", _SAMPLE_BARY, tv).reshape(-1, 3)
+    owner = np.repeat(np.arange(len(mesh_f)), len(_SAMPLE_BARY))
+    k = min(k, len(samples))
+    _, si = cKDTree(samples).query(p, k=k)
+    cand = owner[si.reshape(len(p), k)]  # repeats are harmless
+    f = mesh_f[cand.ravel()]
+    pp = np.repeat(p, k, axis=0)
+    cl, bary = closest_point_on_triangles(pp, mesh_v[f[:, 0]], mesh_v[f[:, 1]], mesh_v[f[:, 2]])
+    d2 = ((cl - pp) ** 2).sum(1).reshape(len(p), k)
+    cos = (fn[cand] * n[:, None, :]).sum(2)
+    best = np.argmin(d2 + (mu * (1.0 - cos)) ** 2, axis=1)
+    rows = np.arange(len(p)) * k + best
+    ok = d2.min(1) < (max_iod * iod) ** 2
+    return cand[np.arange(len(p)), best], bary[rows], ok

@@ -199,6 +199,25 @@ def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return labels, skin
 
 
+#: The full method's dense projection: a vertex whose closest point on the reference faces away
+#: from it (normals' cosine under :data:`DENSE_COMPAT_COS`: across closed lips, the other lip) takes
+#: the normal-compatible match on the refined reference instead
+#: (:func:`rigging.dense.compatible_match`). Where the lips touch, the lower lip's top was matched
+#: to the upper lip's underside and took its weights (nostrils included). Measured on 120 fresh
+#: targets (seeds 9200-9219 x 6, re-matching every vertex): weight error 0.0539 -> 0.0535,
+#: deformation ratio 1.313 -> 1.300 (mouth open 1.18 -> 1.16); re-matching only the vertices facing
+#: away is as good on the faces checked and costs 0.7 s instead of 2.4 s at 200k triangles.
+DENSE_COMPAT = True
+DENSE_COMPAT_COS = 0.3
+
+
+def _submesh_triangles(faces: np.ndarray, keep_vertices: np.ndarray) -> np.ndarray:
+    """The triangles of ``faces`` that :func:`rigging.refine.face_submesh` keeps, in its order."""
+    mask = np.zeros(int(faces.max()) + 1, bool)
+    mask[keep_vertices] = True
+    return np.flatnonzero(mask[faces].all(1))
+
+
 def _anchor_shares(n_fp: int, n_eye: int, eye_ratio: float) -> np.ndarray:
     """Anchor weights for :func:`mesh_nicp` (which divides the schedule's weight by the anchor
     count) so that the FP anchors together weigh what they would alone and the eye anchors together
@@ -352,8 +371,24 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # Dense non-rigid ICP of the reference face mesh from the similarity frame (a start at the
         # landmark warp measured worse: 4.2 % against 2.8 % median FP error on dev faces).
         fv, ff = face_submesh(ref.vertices, ref.faces, rc.face_vertices)
+        # The eye openings' rims, found on both, hold the lids' margins together (rigging.eyes) in
+        # the refinement's last rounds: the first ones put the reference's rims near the target's.
+        k_last = REFINE_SCHEDULE[-1][2]
+        steps = [(a, b) for a, b, k in REFINE_SCHEDULE for _ in range(k)]
+        head, tail = steps[:-k_last], steps[-k_last:]
         xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
-                                tar_vertex_normals=tn_v, schedule=REFINE_SCHEDULE)
+                                tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head), exact_last=False)
+        eye_s, eye_t = np.zeros((0, 3)), np.zeros((0, 3))
+        if EYE_ANCHOR_WEIGHT > 0:
+            from rigging.eyes import find_eye_rims, rim_anchors
+
+            so_far = MeshWarp(fv, ff, xdef, cache=True)
+            tar_rims = find_eye_rims(v, fs, so_far(ref.fp_positions), iod)
+            n_eyes = sum(r is not None for r in tar_rims.values())
+            eye_s, eye_t = rim_anchors(rc.eye_rims, tar_rims, so_far)
+        xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, eye_s, eye_t, iod, tar_vertex_normals=tn_v,
+                                start=xdef, schedule=tuple((a, EYE_ANCHOR_WEIGHT if len(eye_s) else b, 1)
+                                                           for a, b in tail))
         fwd, inv = _refined_warps(fv, ff, xdef, iod)
         done("refine")
 
@@ -368,14 +403,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
 
         fp_lock, locked = lock_features(v, fs, fp_snap, iod, info=feature_info, line_offset=rc.line_offset)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
-        # The eye openings' rims, found on both, hold the lids' margins together (rigging.eyes).
-        eye_s, eye_t = np.zeros((0, 3)), np.zeros((0, 3))
-        if EYE_ANCHOR_WEIGHT > 0:
-            from rigging.eyes import find_eye_rims, rim_anchors
-
-            tar_rims = find_eye_rims(v, fs, fp_snap, iod)
-            n_eyes = sum(r is not None for r in tar_rims.values())
-            eye_s, eye_t = rim_anchors(rc.eye_rims, tar_rims, fwd)
         reanchor = False
         if len(moved):
             before = fp_snap[moved].copy()
@@ -384,13 +411,12 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             # registration missed that region too, so refine again with the locked FPs as anchors,
             # so that the weights follow the features as the FPs do.
             reanchor = np.linalg.norm(fp_snap[moved] - before, axis=1).max() > REANCHOR_IOD * iod
-        fp_moved = moved if reanchor else moved[:0]
-        if len(fp_moved) or len(eye_s):
+        if reanchor:
             a_w = ANCHORED_SCHEDULE[0][1]
-            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[fp_moved], eye_s]),
-                                    np.vstack([fp_snap[fp_moved], eye_t]), iod, tar_vertex_normals=tn_v,
+            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[moved], eye_s]),
+                                    np.vstack([fp_snap[moved], eye_t]), iod, tar_vertex_normals=tn_v,
                                     schedule=ANCHORED_SCHEDULE,
-                                    anchor_weights=_anchor_shares(len(fp_moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w))
+                                    anchor_weights=_anchor_shares(len(moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w))
             fwd, inv = _refined_warps(fv, ff, xdef, iod)
             locked_pos = fp_snap[moved]
             fp_snap = tloc.query(fwd(ref.fp_positions))[0]
@@ -410,6 +436,18 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         tri, point, _ = rc.sphere.project(warped[idx])
     else:
         tri, point = dense_mod.project_closest(dense_mod.closest_projector(ref.vertices, ref.faces), warped[idx])
+        if not paper and DENSE_COMPAT:
+            # On the refined reference, in the target's frame: the point that matches each vertex
+            # and its normal (rigging.dense.compatible_match), not the closest one across a slit.
+            rt = ref.vertices[ref.faces[tri]]
+            rn = np.cross(rt[:, 1] - rt[:, 0], rt[:, 2] - rt[:, 0])
+            rn /= np.linalg.norm(rn, axis=1, keepdims=True) + 1e-30
+            redo = np.flatnonzero((rn * tn_v[idx]).sum(1) < DENSE_COMPAT_COS)
+            ctri, cbary, ok = dense_mod.compatible_match(v[idx[redo]], tn_v[idx[redo]], xdef, ff, iod)
+            ref_tri = _submesh_triangles(ref.faces, rc.face_vertices)
+            redo = redo[ok]
+            tri[redo] = ref_tri[ctri[ok]]
+            point[redo] = (cbary[ok, :, None] * ref.vertices[ref.faces[tri[redo]]]).sum(1)
     done("dense")
 
     # --- weights -----------------------------------------------------------------------------

@@ -208,6 +208,20 @@ def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 _WARP_SRC: dict = {}
 
 
+def _cached_locator(v: np.ndarray, f: np.ndarray) -> SurfaceLocator:
+    """The :class:`SurfaceLocator` of a fixed mesh (the reference patch), kept per process like
+    :class:`MeshWarp`'s."""
+    key = (id(v), id(f))
+    hit = _WARP_SRC.get(key)
+    if hit is not None and hit[0] is v and hit[1] is f:
+        return hit[2]
+    if len(_WARP_SRC) > 4:
+        _WARP_SRC.clear()
+    loc = SurfaceLocator(v, f)
+    _WARP_SRC[key] = (v, f, loc, _normals(v, f))
+    return loc
+
+
 class MeshWarp:
     """Reference frame -> target: a point near the reference face is carried by its closest
     reference triangle (barycentric on the deformed triangle, plus the normal offset)."""
@@ -354,8 +368,8 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
               tar_face_normals: np.ndarray, tar_pts: np.ndarray, tar_normals: np.ndarray,
               anchors_src: np.ndarray, anchors_tar: np.ndarray, iod: float, *,
               schedule=NICP_SCHEDULE, reverse_weight: float = 0.5, bending: bool = False, fast: bool = True,
-              tar_vertex_normals: np.ndarray | None = None, anchor_weights: np.ndarray | None = None
-              ) -> tuple[np.ndarray, float]:
+              tar_vertex_normals: np.ndarray | None = None, anchor_weights: np.ndarray | None = None,
+              start: np.ndarray | None = None, exact_last: bool = True) -> tuple[np.ndarray, float]:
     """Deform the reference face mesh ``(ref_v, ref_f)``, starting at ``x0``, onto the target.
 
     Minimises  sum_i w_i |x_i - c_i|^2 + reverse pairs + beta sum_l |B_l x - t_l|^2
@@ -368,6 +382,10 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     (:func:`rigging.geometry.vertex_normals` of the locator's mesh), if the caller has them.
     ``anchor_weights`` (optional, (len(anchors_src),)): each anchor's weight relative to the
     others (default all 1); the schedule's landmark weight scales them all.
+    ``start`` (optional, (n, 3)): where the vertices start (default ``x0``); the stiffness still
+    measures the deformation from ``x0``, so a schedule can be split over two calls, the second
+    starting where the first ended (with new anchors; the first with ``exact_last=False``, as the
+    exact pairing of :data:`NICP_EXACT_LAST` is for the last round).
 
     Returns (deformed vertices (n, 3), median closest distance / iod).
     """
@@ -380,7 +398,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     planes = _VertexPlanes(tar_locator, tar_vertex_normals) if fast else None
     # landmarks as barycentric rows on the reference mesh
     if len(anchors_src) and any(s[1] > 0 for s in schedule):
-        _, atri, abary, ad = SurfaceLocator(ref_v, ref_f).query(anchors_src)
+        _, atri, abary, ad = _cached_locator(ref_v, ref_f).query(anchors_src)
         keep = ad < 0.05 * iod
         rows = np.repeat(np.arange(keep.sum()), 3)
         bm = sp.csr_matrix((abary[keep].ravel(), (rows, ref_f[atri[keep]].ravel())), shape=(keep.sum(), n))
@@ -390,7 +408,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         bm, at, aw = sp.csr_matrix((0, n)), np.zeros((0, 3)), np.zeros(0)
     btb = (bm.T @ sp.diags(aw) @ bm).tocsr()
     bta = bm.T @ (aw[:, None] * at)
-    x = x0.copy()
+    x = (x0 if start is None else start).copy()
     lim = MAX_PAIR_DISTANCE * iod
     steps = [(a, b) for a, b, k in schedule for _ in range(k)]
     # The system matrix diag(w) + alpha reg, assembled on reg's own pattern (every patch vertex has
@@ -404,7 +422,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         fn = np.cross(x[ref_f[:, 1]] - x[ref_f[:, 0]], x[ref_f[:, 2]] - x[ref_f[:, 0]])
         nx = vf @ fn
         nx /= np.linalg.norm(nx, axis=1, keepdims=True) + 1e-30
-        if planes is not None and (it < len(steps) - 1 or not NICP_EXACT_LAST):
+        if planes is not None and (it < len(steps) - 1 or not (NICP_EXACT_LAST and exact_last)):
             cl, tn, d, on_b, dv = planes.query(x, nx, NICP_COMPAT_MU_IOD * iod)
             cos = (tn * nx).sum(1)
             w = ((dv < lim) & (cos > MIN_NORMAL_COS) & ~on_b).astype(np.float64)

@@ -93,6 +93,12 @@ LIP_LOWER_MARGIN_IOD = 0.1
 #: (12 seeds x 13 variants): lip bleed 315 -> 187 vertices; letting the line overrule the geodesics
 #: everywhere gave 1033 (inner lip surfaces cross the frontal line).
 LIP_LINE_PAD_IOD = 0.08
+#: Within the lip line's span (and its pad), the geodesics put a vertex on the upper lip only when
+#: it is nearer the upper lip's FPs by this much (IOD; elsewhere :data:`LIP_UPPER_MARGIN_IOD`):
+#: past the corners, where both lips are about equally far, the line's side decides. Measured on
+#: 120 fresh targets (seeds 9200-9219 x 6 variants): lip bleed 95 -> 75, the 11 vertices of the
+#: unremeshed variants (base, crops, shoulders: lower-lip vertices just past a corner) -> 0.
+LIP_SPAN_UPPER_MARGIN_IOD = -0.03
 #: ... and one whose normal's vertical component exceeds this (up: lower lip; down: upper lip) takes
 #: the lip its surface faces from. Measured on 104 other dev targets (8 seeds x 13 variants): lip
 #: bleed 331 (geodesics) -> 191 (line) -> 175 (line and normals).
@@ -229,13 +235,16 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
     with np.errstate(invalid="ignore"):
         diff[has] = gu[p[has]] - gl[p[has]]  # inf - inf is nan: undecided
         geo_upper, geo_lower = diff < LIP_UPPER_MARGIN_IOD, diff > LIP_LOWER_MARGIN_IOD
-    upper = np.where(geo_upper, True, upper)
-    upper = np.where(geo_lower, False, upper)
     if lip_line is not None and len(lip_line) >= 2:
         x, y = vertices[vertex_of[touched], 0], vertices[vertex_of[touched], 1]
         dy = y - np.interp(x, lip_line[:, 0], lip_line[:, 1])
         pad = LIP_LINE_PAD_IOD * iod
         inspan = (x >= lip_line[0, 0] - pad) & (x <= lip_line[-1, 0] + pad)
+        with np.errstate(invalid="ignore"):
+            geo_upper &= ~inspan | (diff < LIP_SPAN_UPPER_MARGIN_IOD)
+    upper = np.where(geo_upper, True, upper)
+    upper = np.where(geo_lower, False, upper)
+    if lip_line is not None and len(lip_line) >= 2:
         by_line = ~(geo_upper | geo_lower) & inspan
         upper = np.where(by_line, dy > 0, upper)
         if normals is not None:

@@ -270,6 +270,55 @@ def test_lip_geodesics_start_on_their_own_side_of_the_lip_line(monkeypatch):
     assert wrong[W.LIP_SEED_DY_IOD] == 0, wrong
 
 
+def test_lip_line_decides_past_the_corners_where_the_lips_are_equally_far(monkeypatch):
+    """Just past the mouth corners both lips' FPs are about equally far along the skin; there the
+    side of the lip line decides (LIP_SPAN_UPPER_MARGIN_IOD), not the upper lip's margin."""
+    from rigging import weights as W
+
+    v, f, fp = _mouth_grid(n=161)
+    up, lo, d = _random_lip_weights(len(v), seed=17)
+    line = np.array([[-0.8, 0.0], [0.0, 0.0], [0.8, 0.0]])
+    near, gu, gl = W.lip_sides(v, f, fp, 1.0, lip_line=line)
+    diff = np.full(len(v), np.nan)
+    diff[near] = gu - gl
+    corner = (np.abs(v[:, 0]) > 0.8) & (np.abs(v[:, 0]) < 0.8 + W.LIP_LINE_PAD_IOD) & (v[:, 1] < -0.02) \
+        & (diff > W.LIP_SPAN_UPPER_MARGIN_IOD) & (diff < W.LIP_UPPER_MARGIN_IOD)
+    assert corner.sum() >= 4, corner.sum()
+    wrong = {}
+    for margin in (W.LIP_UPPER_MARGIN_IOD, W.LIP_SPAN_UPPER_MARGIN_IOD):
+        monkeypatch.setattr(W, "LIP_SPAN_UPPER_MARGIN_IOD", margin)
+        out, _ = W.resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0, lip_line=line)
+        wrong[margin] = int((out[corner][:, up].sum(1) > 0).sum())
+    assert wrong[W.LIP_UPPER_MARGIN_IOD] == corner.sum(), wrong  # the margin alone: all upper
+    assert wrong[W.LIP_SPAN_UPPER_MARGIN_IOD] == 0, wrong
+
+
+def test_compatible_match_keeps_to_the_sheet_that_faces_the_same_way():
+    """Two touching sheets (closed lips): a point on the lower one, a hair above it, is closest
+    to the upper one, which faces the other way; the normal-compatible match stays on its own."""
+    from rigging.dense import compatible_match
+
+    xs = np.linspace(-1, 1, 21)
+    gx, gy = np.meshgrid(xs, xs)
+    grid = np.c_[gx.ravel(), gy.ravel()]
+    n = len(grid)
+    lower = np.c_[grid, np.zeros(n)]
+    upper = np.c_[grid, np.full(n, 0.004)]
+    idx = np.arange(n).reshape(21, 21)
+    a, b, c, dd = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    tri = np.r_[np.c_[a, b, dd], np.c_[a, dd, c]]
+    v = np.vstack([lower, upper])
+    faces = np.vstack([tri, tri[:, ::-1] + n])  # the lower sheet faces +Z, the upper one -Z
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-0.8, 0.8, (50, 2)), np.full(50, 0.003)]  # nearer the upper sheet
+    t, bary, ok = compatible_match(pts, np.tile([0.0, 0.0, 1.0], (50, 1)), v, faces, 1.0)
+    assert ok.all() and (t < len(tri)).all()  # all on the lower sheet
+    hit = (bary[:, :, None] * v[faces[t]]).sum(1)
+    np.testing.assert_allclose(hit[:, :2], pts[:, :2], atol=1e-9)
+    t2, _, _ = compatible_match(pts, np.tile([0.0, 0.0, 1.0], (50, 1)), v, faces, 1.0, mu_iod=0.0)
+    assert (t2 >= len(tri)).all()  # the plain closest point: the other sheet
+
+
 def test_transfer_weights_keeps_outside_on_head_and_subset_rows_only():
     from rigging.weights import transfer_weights
 
