@@ -208,18 +208,17 @@ def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 _WARP_SRC: dict = {}
 
 
-def _cached_locator(v: np.ndarray, f: np.ndarray) -> SurfaceLocator:
-    """The :class:`SurfaceLocator` of a fixed mesh (the reference patch), kept per process like
-    :class:`MeshWarp`'s."""
+def _cached_source(v: np.ndarray, f: np.ndarray) -> tuple[SurfaceLocator, np.ndarray]:
+    """(:class:`SurfaceLocator`, vertex normals) of a fixed mesh (the reference patch), kept per
+    process."""
     key = (id(v), id(f))
     hit = _WARP_SRC.get(key)
     if hit is not None and hit[0] is v and hit[1] is f:
-        return hit[2]
+        return hit[2], hit[3]
     if len(_WARP_SRC) > 4:
         _WARP_SRC.clear()
-    loc = SurfaceLocator(v, f)
-    _WARP_SRC[key] = (v, f, loc, _normals(v, f))
-    return loc
+    _WARP_SRC[key] = (v, f, SurfaceLocator(v, f), _normals(v, f))
+    return _WARP_SRC[key][2], _WARP_SRC[key][3]
 
 
 class MeshWarp:
@@ -228,17 +227,10 @@ class MeshWarp:
 
     def __init__(self, ref_v: np.ndarray, ref_f: np.ndarray, deformed: np.ndarray, *, cache: bool = False) -> None:
         # cache=True: (ref_v, ref_f) is a fixed mesh (the reference patch): keep its locator per process.
-        key = (id(ref_v), id(ref_f))
-        hit = _WARP_SRC.get(key) if cache else None
-        if hit is not None and hit[0] is ref_v and hit[1] is ref_f:
-            self.loc, self.n0 = hit[2], hit[3]
+        if cache:
+            self.loc, self.n0 = _cached_source(ref_v, ref_f)
         else:
-            self.loc = SurfaceLocator(ref_v, ref_f)
-            self.n0 = _normals(ref_v, ref_f)
-            if cache:
-                if len(_WARP_SRC) > 4:
-                    _WARP_SRC.clear()
-                _WARP_SRC[key] = (ref_v, ref_f, self.loc, self.n0)
+            self.loc, self.n0 = SurfaceLocator(ref_v, ref_f), _normals(ref_v, ref_f)
         self.f = ref_f
         self.x = deformed
         self.n1 = _normals(deformed, ref_f)
@@ -398,7 +390,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     planes = _VertexPlanes(tar_locator, tar_vertex_normals) if fast else None
     # landmarks as barycentric rows on the reference mesh
     if len(anchors_src) and any(s[1] > 0 for s in schedule):
-        _, atri, abary, ad = _cached_locator(ref_v, ref_f).query(anchors_src)
+        _, atri, abary, ad = _cached_source(ref_v, ref_f)[0].query(anchors_src)
         keep = ad < 0.05 * iod
         rows = np.repeat(np.arange(keep.sum()), 3)
         bm = sp.csr_matrix((abary[keep].ravel(), (rows, ref_f[atri[keep]].ravel())), shape=(keep.sum(), n))
