@@ -218,6 +218,20 @@ def _submesh_triangles(faces: np.ndarray, keep_vertices: np.ndarray) -> np.ndarr
     return np.flatnonzero(mask[faces].all(1))
 
 
+def _winds_inward(v: np.ndarray, f: np.ndarray) -> bool:
+    """Whether the surface ``(v, f)`` winds inward: the volume its triangles sweep from its
+    area-weighted centroid is negative. A head, closed or open at the neck, and a face mask (which
+    curves back at its sides) sweep a positive one with their normals outward."""
+    if len(f) == 0:
+        return False
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    if area.sum() <= 0:
+        return False
+    o = ((a + b + c) / 3 * area[:, None]).sum(0) / area.sum()
+    return float(np.einsum("ij,ij->i", a - o, np.cross(b - o, c - o)).sum()) < 0
+
+
 def _anchor_shares(n_fp: int, n_eye: int, eye_ratio: float) -> np.ndarray:
     """Anchor weights for :func:`mesh_nicp` (which divides the schedule's weight by the anchor
     count) so that the FP anchors together weigh what they would alone and the eye anchors together
@@ -296,6 +310,13 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     labels, skin_part = _parts(target, v_in, f_in)
     skin_faces_mask = skin_part[labels]
     fs = f_in[skin_faces_mask]
+    if _winds_inward(v_in, fs):
+        # Normals into the head (an exporter's clockwise winding): every normal test below would
+        # reject the right pairs, so the skin is registered turned outward; the rig keeps the
+        # triangles as given.
+        fs = fs[:, ::-1]
+        warnings.append("the mesh's triangles wind inward (their normals point into the head); they were "
+                        "turned outward for rigging and are written as given")
     try:
         sim, finfo = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v_in, fs, depth_fn=depth_fn,
                                         with_rotation=not paper, ref_normals=rc.normals[rc.icp_vertices])

@@ -207,3 +207,21 @@ def test_eye_openings_hold_the_lids(faces, reference, monkeypatch):
     on, off = np.array(ratios[True]), np.array(ratios[False])
     assert (on < off).all(), (on, off)
     assert on.mean() < 1.5, on
+
+
+def test_inward_winding_is_turned_for_rigging(faces, reference):
+    """A mesh whose triangles wind inward (normals into the head) rigs as the same mesh wound
+    outward, with a warning; the rig keeps the triangles as given. Before, every normal test
+    rejected the right pairs: 11 % FP error and weight error 0.27 on seed 10001."""
+    from rigging.pipeline import _winds_inward, rig
+
+    face = faces[0]
+    flipped = face.faces[:, ::-1].copy()
+    assert not _winds_inward(face.vertices, face.faces) and _winds_inward(face.vertices, flipped)
+    a = rig(_mesh(face.vertices, face.faces), reference)
+    b = rig(_mesh(face.vertices, flipped), reference)
+    np.testing.assert_allclose(b.rig.fp_positions, a.rig.fp_positions, atol=1e-9)
+    np.testing.assert_allclose(b.rig.dense_weights(), a.rig.dense_weights(), atol=1e-9)
+    np.testing.assert_array_equal(b.rig.faces, flipped)
+    assert any("wind inward" in w for w in b.report["warnings"])
+    assert not any("wind inward" in w for w in a.report["warnings"])
