@@ -275,7 +275,7 @@ def compatible_match(points: np.ndarray, normals: np.ndarray, mesh_v: np.ndarray
 
     Returns (triangle (k,), barycentric (k, 3), ok (k,) bool: within ``max_iod`` of the mesh).
     """
-    from rigging.geometry import closest_point_on_triangles
+    from rigging.geometry import closest_point_on_triangles, face_normals
 
     mu = (COMPAT_MU_IOD if mu_iod is None else mu_iod) * iod
     p = np.asarray(points, dtype=np.float64)
@@ -283,8 +283,7 @@ def compatible_match(points: np.ndarray, normals: np.ndarray, mesh_v: np.ndarray
     if len(p) == 0:
         return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, bool)
     tv = mesh_v[mesh_f]
-    fn = np.cross(tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0])
-    fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-30
+    fn = face_normals(mesh_v, mesh_f)
     samples = np.einsum("sk,mkd->msd", _SAMPLE_BARY, tv).reshape(-1, 3)
     owner = np.repeat(np.arange(len(mesh_f)), len(_SAMPLE_BARY))
     k = min(k, len(samples))

@@ -187,6 +187,14 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
 
 
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 3) unit normals of the triangles (right-handed winding; zero area gives zero)."""
+    v = vertices
+    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-30
+    return fn
+
+
 def used_vertices(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     """Sorted indices of the vertices ``faces`` (m, 3) uses: ``np.unique(faces)`` in linear time."""
     return np.flatnonzero(np.bincount(np.asarray(faces).ravel(), minlength=n_vertices))

@@ -30,7 +30,7 @@ from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.frame import FaceTemplate, align_to_reference, frontal_view_bounds, make_template
-from rigging.geometry import SurfaceLocator, face_areas, surface_samples, used_vertices, vertex_normals
+from rigging.geometry import SurfaceLocator, face_areas, face_normals, surface_samples, used_vertices, vertex_normals
 from rigging.landmarks import find_landmarks
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
 from rigging.refine import MeshWarp, face_submesh, mesh_nicp, smooth_warp
@@ -107,6 +107,7 @@ class _RefCache:
         self.icp_vertices = np.sort(rng.choice(self.face_vertices, min(REF_SAMPLES, len(self.face_vertices)),
                                                replace=False))
         self.normals = vertex_normals(v, f)
+        self.face_normals = face_normals(v, f)
         self.bounds = frontal_view_bounds(ref.fp_positions, self.iod)
         self.image_size = image_size
         self.depth = render_depth(v, f, self.bounds, image_size, depth_fn=depth_fn)
@@ -209,13 +210,6 @@ def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
 #: away is as good on the faces checked and costs 0.7 s instead of 2.4 s at 200k triangles.
 DENSE_COMPAT = True
 DENSE_COMPAT_COS = 0.3
-
-
-def _submesh_triangles(faces: np.ndarray, keep_vertices: np.ndarray) -> np.ndarray:
-    """The triangles of ``faces`` that :func:`rigging.refine.face_submesh` keeps, in its order."""
-    mask = np.zeros(int(faces.max()) + 1, bool)
-    mask[keep_vertices] = True
-    return np.flatnonzero(mask[faces].all(1))
 
 
 def _winds_inward(v: np.ndarray, f: np.ndarray) -> bool:
@@ -364,11 +358,10 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         rn = rc.normals[rc.icp_vertices]
         approx = w3(rp) if w3 is not None else rp
         tn_v = vertex_normals(v, fs)
+        fnorm = face_normals(v, fs)  # tloc indexes fs: normals per triangle of fs
         if len(used_s) < 4000:
             tp, tf = surface_samples(v, fs, 4 * TARGET_SAMPLES, seed=0)
-            fn = np.cross(v[fs[:, 1]] - v[fs[:, 0]], v[fs[:, 2]] - v[fs[:, 0]])
-            fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-30
-            tn = fn[tf]
+            tn = fnorm[tf]
         else:
             # Only vertices in the box of the warped face (grown by the pairing radius below) can be
             # near it: the same set as testing all of them, in the same order.
@@ -384,14 +377,11 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         if len(tp) > TARGET_SAMPLES:
             pick = np.random.default_rng(0).choice(len(tp), TARGET_SAMPLES, replace=False)
             tp, tn = tp[pick], tn[pick]
-        fnorm = np.cross(v[fs[:, 1]] - v[fs[:, 0]], v[fs[:, 2]] - v[fs[:, 0]])
-        fnorm /= np.linalg.norm(fnorm, axis=1, keepdims=True) + 1e-30
-        # tloc indexes fs: normals per triangle of fs
         if len(anchors_s) < 4:
             anchors_s, anchors_t = rp[::50], approx[::50]
         # Dense non-rigid ICP of the reference face mesh from the similarity frame (a start at the
         # landmark warp measured worse: 4.2 % against 2.8 % median FP error on dev faces).
-        fv, ff = face_submesh(ref.vertices, ref.faces, rc.face_vertices)
+        fv, ff, f_ids = face_submesh(ref.vertices, ref.faces, rc.face_vertices)
         # The eye openings' rims, found on both, hold the lids' margins together (rigging.eyes) in
         # the refinement's last rounds: the first ones put the reference's rims near the target's.
         k_last = REFINE_SCHEDULE[-1][2]
@@ -460,14 +450,10 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         if not paper and DENSE_COMPAT:
             # On the refined reference, in the target's frame: the point that matches each vertex
             # and its normal (rigging.dense.compatible_match), not the closest one across a slit.
-            rt = ref.vertices[ref.faces[tri]]
-            rn = np.cross(rt[:, 1] - rt[:, 0], rt[:, 2] - rt[:, 0])
-            rn /= np.linalg.norm(rn, axis=1, keepdims=True) + 1e-30
-            redo = np.flatnonzero((rn * tn_v[idx]).sum(1) < DENSE_COMPAT_COS)
+            redo = np.flatnonzero((rc.face_normals[tri] * tn_v[idx]).sum(1) < DENSE_COMPAT_COS)
             ctri, cbary, ok = dense_mod.compatible_match(v[idx[redo]], tn_v[idx[redo]], xdef, ff, iod)
-            ref_tri = _submesh_triangles(ref.faces, rc.face_vertices)
             redo = redo[ok]
-            tri[redo] = ref_tri[ctri[ok]]
+            tri[redo] = f_ids[ctri[ok]]
             point[redo] = (cbary[ok, :, None] * ref.vertices[ref.faces[tri[redo]]]).sum(1)
     done("dense")
 

@@ -453,20 +453,21 @@ _SUBMESH: dict = {}
 
 
 def face_submesh(vertices: np.ndarray, faces: np.ndarray, keep_vertices: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (k, 3), triangles (t, 3) local) of the triangles whose corners all lie in
-    ``keep_vertices``; cached per input arrays."""
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices (k, 3), triangles (t, 3) local, their indices in ``faces`` (t,)) of the
+    triangles whose corners all lie in ``keep_vertices``; cached per input arrays."""
     key = (id(vertices), id(faces), len(keep_vertices), int(np.sum(keep_vertices)))
     hit = _SUBMESH.get(key)
     if hit is not None and hit[0] is vertices:
-        return hit[1], hit[2]
+        return hit[1], hit[2], hit[3]
     mask = np.zeros(len(vertices), bool)
     mask[keep_vertices] = True
-    tris = faces[mask[faces].all(1)]
+    kept = np.flatnonzero(mask[faces].all(1))
+    tris = faces[kept]
     used = np.unique(tris)
     remap = np.full(len(vertices), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
-    out = (vertices[used].copy(), remap[tris])
+    out = (vertices[used].copy(), remap[tris], kept)
     if len(_SUBMESH) > 4:
         _SUBMESH.clear()
     _SUBMESH[key] = (vertices, *out)

@@ -157,15 +157,15 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
         return near, gu, gl
     g = _local_edge_graph(v[near], lf)
     reached = np.unique(lf)
-    _, nn = cKDTree(v[near][reached]).query(lips)
+    vr = v[near][reached]
+    _, nn = cKDTree(vr).query(lips)
     src = reached[nn]
+    k = len(_UPPER)
     if lip_line is not None and len(lip_line) >= 2 and LIP_SEED_DY_IOD > 0:
         # Seed each lip's paths on its own side of the lip line, on a front-facing surface: an FP
         # a little off (at the slit) would otherwise start the other lip's paths.
-        vr = v[near][reached]
         dy = vr[:, 1] - np.interp(vr[:, 0], lip_line[:, 0], lip_line[:, 1])
         front = np.ones(len(vr), bool) if normals is None else np.asarray(normals)[near][reached][:, 2] > 0.3
-        k = len(_UPPER)
         for i in range(len(lips)):
             ok = front & ((dy > LIP_SEED_DY_IOD * iod) if i < k else (dy < -LIP_SEED_DY_IOD * iod))
             if ok.any():
@@ -173,7 +173,6 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
                 j = cand[np.argmin(((vr[cand] - lips[i]) ** 2).sum(1))]
                 if np.linalg.norm(vr[j] - lips[i]) < LIP_SEED_MAX_IOD * iod:
                     src[i] = reached[j]
-    k = len(_UPPER)
     su, sl = src[:k], src[k:]
     gu = dijkstra(g, directed=False, indices=su, limit=2 * region_iod * iod, min_only=True)
     gl = dijkstra(g, directed=False, indices=sl, limit=2 * region_iod * iod, min_only=True)
@@ -235,7 +234,8 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
     with np.errstate(invalid="ignore"):
         diff[has] = gu[p[has]] - gl[p[has]]  # inf - inf is nan: undecided
         geo_upper, geo_lower = diff < LIP_UPPER_MARGIN_IOD, diff > LIP_LOWER_MARGIN_IOD
-    if lip_line is not None and len(lip_line) >= 2:
+    has_line = lip_line is not None and len(lip_line) >= 2
+    if has_line:
         x, y = vertices[vertex_of[touched], 0], vertices[vertex_of[touched], 1]
         dy = y - np.interp(x, lip_line[:, 0], lip_line[:, 1])
         pad = LIP_LINE_PAD_IOD * iod
@@ -244,7 +244,7 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
             geo_upper &= ~inspan | (diff < LIP_SPAN_UPPER_MARGIN_IOD)
     upper = np.where(geo_upper, True, upper)
     upper = np.where(geo_lower, False, upper)
-    if lip_line is not None and len(lip_line) >= 2:
+    if has_line:
         by_line = ~(geo_upper | geo_lower) & inspan
         upper = np.where(by_line, dy > 0, upper)
         if normals is not None:
