@@ -7,7 +7,8 @@ Prints, for easyrig (``paper`` and ``full``) and the baselines (a) similarity al
 closest-point transfer and (b) trimesh's ``nricp_amberg`` with no landmarks: FP error over the IOD
 (median / p90 / max), the paper's error, weight error, deformation ratio, lip bleed (METRICS.md) and
 how many of its vertices touch the other lip on the unremeshed face (``touching``: closer to it than
-half the mesh's edge length there, so that no mesh-based rule can tell their lip); then time per stage and peak memory at about 1k, 12k, 50k and 200k triangles.
+half the mesh's edge length there, so that no mesh-based rule can tell their lip); then time per
+stage and peak memory at about 1k, 12k, 50k and 200k triangles.
 """
 from __future__ import annotations
 
@@ -85,10 +86,10 @@ _LO = np.array([fp_index(n) + 1 for n in LOWER_LIP_FPS])
 def bleeding(dense_pred, dense_true) -> np.ndarray:
     """(n,) bool: vertices of one lip (true weight from that lip's FPs > 0.2, none from the other's)
     holding more than 5 % weight from the other lip's FPs."""
-    tu, tl = dense_true[:, _UP].sum(1), dense_true[:, _LO].sum(1)
+    from tools.evalfaces import lip_sets
+
+    upper, lower = lip_sets(dense_true)
     pu, pl = dense_pred[:, _UP].sum(1), dense_pred[:, _LO].sum(1)
-    upper = (tu > 0.2) & (tl < 1e-6)
-    lower = (tl > 0.2) & (tu < 1e-6)
     return (upper & (pl > 0.05)) | (lower & (pu > 0.05))
 
 
