@@ -5,10 +5,12 @@
 
 Prints, for easyrig (``paper`` and ``full``) and the baselines (a) similarity alignment plus
 closest-point transfer and (b) trimesh's ``nricp_amberg`` with no landmarks: FP error over the IOD
-(median / p90 / max), the paper's error, weight error, deformation ratio, lip bleed (METRICS.md) and
-how many of its vertices touch the other lip on the unremeshed face (``touching``: closer to it than
-half the mesh's edge length there, so that no mesh-based rule can tell their lip); then time per
-stage and peak memory at about 1k, 12k, 50k and 200k triangles.
+(median / p90 / max), the paper's error, weight error, deformation ratio (``deform``: over every one
+of MakeHuman's 34 expression units, as the issue asks; ``deform4``: over the four units of
+``FIXTURE_UNITS`` alone, one per region, the harder figure earlier sessions printed), lip bleed
+(METRICS.md) and how many of its vertices touch the other lip on the unremeshed face
+(``touching``: closer to it than half the mesh's edge length there, so that no mesh-based rule can
+tell their lip); then time per stage and peak memory at about 1k, 12k, 50k and 200k triangles.
 """
 from __future__ import annotations
 
@@ -68,9 +70,13 @@ def share_wrong(vertices, dense, fp_offsets, true_pos) -> float:
     return float(np.linalg.norm(skinned[m] - true_pos[m], axis=1).mean() / motion[m].mean())
 
 
-def deformation_ratios(face, dense_pred) -> list[float]:
+def deformation_ratios(face, dense_pred, units=None) -> list[float]:
+    """Each expression unit's share of motion wrong on ``dense_pred`` over the same on the true
+    weights (METRICS.md), for ``units`` (names; default every unit the face carries)."""
     out = []
     for u, true_pos in face.expressions.items():
+        if units is not None and u not in units:
+            continue
         off = face.fp_expression_offsets[u]
         a = share_wrong(face.vertices, dense_pred, off, true_pos)
         b = share_wrong(face.vertices, face.weights_true, off, true_pos)
@@ -177,7 +183,9 @@ def baseline_nricp(ref: Rig, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, 
 # --------------------------------------------------------------------------------- runs
 
 def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
-    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "bleed": [], "contact": [], "time": [], "names": [], "per_fp": []} for m in methods}
+    from tools.evalfaces import FIXTURE_UNITS
+
+    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "deform4": [], "bleed": [], "contact": [], "time": [], "names": [], "per_fp": []} for m in methods}
     for face in faces:
         mesh = Mesh(face.vertices, face.faces)
         for m in methods:
@@ -196,6 +204,7 @@ def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
             e["paper"].append(paper_error(fp, face.fp_true))
             e["weight"].append(weight_error(dense, face.weights_true))
             e["deform"].extend(deformation_ratios(face, dense))
+            e["deform4"].extend(deformation_ratios(face, dense, FIXTURE_UNITS))
             e["bleed"].append(lip_bleed(dense, face.weights_true))
             e["contact"].append(contact_bleed(dense, face))
             e["time"].append(dt)
@@ -207,11 +216,12 @@ def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
 def print_accuracy(res) -> None:
     print()
     print(f"{'method':<11} {'n':>4} {'FP med %':>9} {'p90 %':>7} {'max %':>7} {'paper err':>9} {'weight err':>10} "
-          f"{'deform':>7} {'lip bleed':>9} {'touching':>8} {'s/face':>7}")
+          f"{'deform':>7} {'deform4':>7} {'lip bleed':>9} {'touching':>8} {'s/face':>7}")
     for m, e in res.items():
         fp = np.array(e["fp"]) * 100
         print(f"{m:<11} {len(fp):>4} {np.median(fp):>9.2f} {np.quantile(fp, 0.9):>7.2f} {fp.max():>7.2f} "
               f"{np.median(e['paper']):>9.3f} {np.mean(e['weight']):>10.3f} {np.median(e['deform']):>7.2f} "
+              f"{np.median(e['deform4']) if e['deform4'] else float('nan'):>7.2f} "
               f"{int(np.sum(e['bleed'])):>9d} {int(np.sum(e['contact'])):>8d} {np.median(e['time']):>7.2f}")
     worst = {m: e["names"][int(np.argmax(e["fp"]))] for m, e in res.items()}
     print("worst face per method:", worst)
@@ -272,13 +282,16 @@ def main(argv=None) -> int:
                     help="first seed (development: 100; the final benchmark: 0)")
     ap.add_argument("--per-fp", action="store_true", help="also print each FP's median / p90 error")
     ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--all-units", action=argparse.BooleanOptionalAction, default=True,
+                    help="deformation ratio over all 34 expression units (the metric; default) or, with "
+                         "--no-all-units, over the four of FIXTURE_UNITS alone (faster)")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", category=UserWarning)
     ref = default_reference()
     seeds = range(args.seed_start, args.seed_start + args.faces)
     print(f"{args.faces} faces (seeds {seeds.start}..{seeds.stop - 1}) x {len(args.variants)} variants: "
           f"{', '.join(args.variants)}")
-    faces = eval_set(seeds, args.variants, reference=ref, units=FIXTURE_UNITS)
+    faces = eval_set(seeds, args.variants, reference=ref, units=None if args.all_units else FIXTURE_UNITS)
     res = evaluate(faces, ref, args.methods)
     print_accuracy(res)
     if args.per_fp:

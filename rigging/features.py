@@ -52,6 +52,14 @@ CREASE_BAND_IOD = 0.3
 #: followed sideways and the lip line is the widest (the nose base spans ~0.1-0.15 IOD, the lip line
 #: ~0.5); creases within this share of the widest width count as tied, and the nearest one wins.
 CREASE_TIE = 0.8
+#: A crease at the midline whose depth lies less than this share of :data:`CREASE_DEPTH_IOD`
+#: below the nearer of its two sides (:data:`CREASE_OFFSET_IOD` above and below) is a step, not a
+#: crease, and loses to any crease that is not: a short chin's lower edge over the neck is as wide
+#: as the lip line, and deeper by the mean of its sides (seed 11002: the mouth moved onto it, FP
+#: error 16 %). Measured on 120 dev targets (seeds 11010-11039 x base, decimated, re-tessellated,
+#: face mask): every true lip line is at least 0.19 deep this way; 72 of the 87 other creases
+#: (nose bases, chin edges) are below 0.
+STEP_SIDE_SHARE = 0.0
 #: A crease needs skin within this distance above it and below it (an open slit's lips); else it is a
 #: border of the mesh (:func:`crease_strength`).
 CREASE_REACH_IOD = 0.1
@@ -177,7 +185,7 @@ def crease_strength(img: MouthImage, iod: float) -> np.ndarray:
     return s
 
 
-def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray
+def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dict | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Find the lip line: every crease crossing the midline within :data:`CREASE_BAND_IOD` of
     ``mid_xy`` is followed sideways (:func:`follow_crease`) and the widest wins (:data:`CREASE_TIE`).
@@ -187,6 +195,9 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray
     (cols, rows, ends) : the columns the crease covers (contiguous), its row in each, and its two
         sub-pixel end columns (left, right: where the strength falls below :data:`CREASE_DEPTH_IOD`);
         None when there is no crease at the midline.
+
+    ``info`` (optional) receives ``step``: whether the line found is only a step in depth (no crease
+    passed :data:`STEP_SIDE_SHARE`).
     """
     s = crease_strength(img, iod)
     h, w = s.shape
@@ -203,14 +214,24 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray
     # One candidate per crease: the strongest row of each run of rows above the threshold.
     above = np.r_[False, col >= thr, False]
     starts, stops = np.flatnonzero(~above[:-1] & above[1:]), np.flatnonzero(above[:-1] & ~above[1:])
+    # Each candidate's depth below the nearer of its two sides (the crease's own test uses their
+    # mean): a step down in depth (the chin's lower edge over the neck, the nose's base over the
+    # lip) is no crease, though below the mean of its sides.
+    d = np.where(np.isfinite(img.depth), img.depth, np.nanmin(img.depth) - iod)
+    k = max(1, int(round(CREASE_OFFSET_IOD / PIXEL_IOD)))
     lines = []
     for a, b in zip(starts, stops):
         i0 = lo + a + int(np.argmax(col[a:b]))
         line = follow_crease(s, i0, jm, thr)
-        lines.append((line[2][1] - line[2][0], abs(i0 - im), line))
+        sides = min(d[max(i0 - k, 0), jm], d[min(i0 + k, h - 1), jm]) - d[i0, jm]
+        lines.append((line[2][1] - line[2][0], abs(i0 - im), line, sides > STEP_SIDE_SHARE * thr))
     if not lines:
         return None
-    widest = max(width for width, _, _ in lines)
+    if any(c[3] for c in lines):
+        lines = [c for c in lines if c[3]]
+    if info is not None:
+        info["step"] = not lines[0][3]
+    widest = max(c[0] for c in lines)
     tied = [c for c in lines if c[0] >= CREASE_TIE * widest]
     return min(tied, key=lambda c: c[1])[2]
 
@@ -329,14 +350,15 @@ def lip_points(img: MouthImage, row: float, x: float) -> tuple[np.ndarray | None
 
 
 def _mouth_view(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
-                ) -> tuple[MouthImage, np.ndarray, tuple | None]:
-    """The mouth depth image around the lip FPs, their midline midpoint and the lip line found."""
+                , info: dict | None = None) -> tuple[MouthImage, np.ndarray, tuple | None]:
+    """The mouth depth image around the lip FPs, their midline midpoint and the lip line found
+    (``info``: as :func:`trace_lip_line`'s)."""
     cl, cr = fp[fp_index("mouth_corner_l")], fp[fp_index("mouth_corner_r")]
     um, lm = fp[fp_index("lip_upper_mid")], fp[fp_index("lip_lower_mid")]
     mid = 0.5 * (um + lm)
     centre = 0.5 * (0.5 * (cl + cr) + mid)
     img = render_mouth(vertices, faces, centre, iod)
-    return img, mid, trace_lip_line(img, iod, mid[:2])
+    return img, mid, trace_lip_line(img, iod, mid[:2], info=info)
 
 
 def reference_line_offset(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float) -> float | None:
@@ -380,7 +402,8 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     fp = np.array(fp, dtype=np.float64)
     fp0 = fp.copy()
     found = {n: False for n in MOUTH_FPS}
-    img, mid, line = _mouth_view(vertices, faces, fp, iod)
+    trace: dict = {}
+    img, mid, line = _mouth_view(vertices, faces, fp, iod, info=trace)
     if line is None:
         return fp, found
     cols, rows, ends = line
@@ -396,9 +419,11 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
         line_y = img.xy(rows[jm - cols[0]], jm)[1]
         offset = LINE_OFFSET_IOD if line_offset is None else line_offset
         shift = line_y - (mid[1] + offset * iod)
-        # A crease this close below the nose tip is the nose's base, not the lips'.
+        # A step this close below the nose tip is the nose's base, not the lips'; a crease with
+        # skin in front of it on both sides need only be below the (warped) nose tip.
         below_nose = fp[fp_index("nose_tip"), 1] - (fp[fp_index("lip_upper_mid"), 1] + shift)
-        if SHIFT_MIN_IOD * iod < abs(shift) < LINE_MAX_MOVE_IOD * iod and below_nose > NOSE_GAP_MIN_IOD * iod:
+        gap = NOSE_GAP_MIN_IOD if trace.get("step", True) else 0.0
+        if SHIFT_MIN_IOD * iod < abs(shift) < LINE_MAX_MOVE_IOD * iod and below_nose > gap * iod:
             for n in MOUTH_FPS:
                 fp[fp_index(n), 1] += shift
                 found[n] = True

@@ -103,6 +103,32 @@ def test_crease_just_below_the_nose_tip_is_not_the_lip_line():
             assert not found["lip_upper_mid"] and mid == fp[fp_index("lip_upper_mid"), 1], (nose_y, mid)
 
 
+def test_step_below_the_mouth_is_not_the_lip_line():
+    """A short chin: below the mouth the surface steps back to the neck over the mesh's whole width,
+    and the warp put the mouth nearer that step than the lip line. The step lies below the mean of
+    its sides, like a crease, and is wider than the lip line, but not below both of its sides: the
+    mouth moves up onto the lip line (seed 11002 moved it down onto its chin's edge)."""
+    v, f = _slit_mesh()
+    v[:, 2] -= 0.15 / (1.0 + np.exp((v[:, 1] + 0.12) / 0.002))  # the chin's edge at y = -0.12
+    fp0 = _fps_near(v, f, np.random.default_rng(6))
+    mouth = [fp_index(n) for n in F.MOUTH_FPS]
+    for share, on_line in ((F.STEP_SIDE_SHARE, True), (-np.inf, False)):
+        fp = fp0.copy()
+        fp[mouth, 1] -= 0.08 * IOD
+        fp = SurfaceLocator(v, f).query(fp)[0]
+        old = F.STEP_SIDE_SHARE
+        F.STEP_SIDE_SHARE = share  # -inf: every crease passes (the rule off), so the step wins
+        try:
+            new, found = F.lock_features(v, f, fp, IOD)
+        finally:
+            F.STEP_SIDE_SHARE = old
+        mid = new[fp_index("lip_upper_mid"), 1]
+        if on_line:
+            assert found["lip_upper_mid"] and abs(mid - 0.02) < 0.05 * IOD, mid
+        else:
+            assert mid < -0.08 * IOD, mid
+
+
 def test_lip_line_goes_on_through_a_weak_stretch():
     """The crease is too shallow for 0.06 IOD on the left (a coarse mesh's lip line between its
     vertices): it is followed through, and the left corner is still the crease's true end."""
