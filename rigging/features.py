@@ -90,7 +90,8 @@ SHIFT_MIN_IOD = 0.03
 #: ... unless that would put the upper lip's midpoint less than this far (IOD) below the nose tip:
 #: then the crease found is the nose's base (on 100 generated faces the least drop from the nose
 #: tip to the upper lip was 0.098 IOD, the median 0.26; seed 9016 decimated shifted its mouth
-#: 0.23 IOD up onto the nose base, FP error 9.0 %).
+#: 0.23 IOD up onto the nose base, FP error 9.0 %). Only for a step (:data:`STEP_SIDE_SHARE`),
+#: as a nose's base is; a crease is the lip line however near the warped nose tip.
 NOSE_GAP_MIN_IOD = 0.06
 #: The FPs that move with the lip line.
 MOUTH_FPS = ("mouth_corner_l", "mouth_corner_r", "lip_upper_mid", "lip_lower_mid", "lip_upper_l", "lip_upper_r",
@@ -419,11 +420,13 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
         line_y = img.xy(rows[jm - cols[0]], jm)[1]
         offset = LINE_OFFSET_IOD if line_offset is None else line_offset
         shift = line_y - (mid[1] + offset * iod)
-        # A step this close below the nose tip is the nose's base, not the lips'; a crease with
-        # skin in front of it on both sides need only be below the (warped) nose tip.
+        # A step this close below the nose tip is the nose's base, not the lips'. A crease (skin in
+        # front of it on both sides) is not: where the registration missed the whole lower face,
+        # the warped nose tip is as low as the mouth (seed9206/decimated: the lip line found lay
+        # above it; FP error 11.4 -> 6.8 %; no other change on 180 fresh targets).
         below_nose = fp[fp_index("nose_tip"), 1] - (fp[fp_index("lip_upper_mid"), 1] + shift)
-        gap = NOSE_GAP_MIN_IOD if trace.get("step", True) else 0.0
-        if SHIFT_MIN_IOD * iod < abs(shift) < LINE_MAX_MOVE_IOD * iod and below_nose > gap * iod:
+        near_nose = trace.get("step", True) and below_nose <= NOSE_GAP_MIN_IOD * iod
+        if SHIFT_MIN_IOD * iod < abs(shift) < LINE_MAX_MOVE_IOD * iod and not near_nose:
             for n in MOUTH_FPS:
                 fp[fp_index(n), 1] += shift
                 found[n] = True

@@ -84,23 +84,27 @@ def test_mouth_missed_by_a_lip_height_follows_the_lip_line():
         assert abs(new[fp_index(name), 1] - y) < 0.05 * IOD, (name, new[fp_index(name)])
 
 
-def test_crease_just_below_the_nose_tip_is_not_the_lip_line():
-    """The only wide crease lies 0.15 IOD above the warped mouth but just below the nose tip: it is
-    the nose's base, so the mouth is not moved onto it."""
-    v, f = _slit_mesh()
-    fp0 = _fps_near(v, f, np.random.default_rng(6))
+def test_step_just_below_the_nose_tip_is_not_the_lip_line():
+    """The only wide crease lies 0.15 IOD above the warped mouth, just below the nose tip. A step
+    (the surface below it behind, as at a nose's base) there is the nose's base, so the mouth is not
+    moved onto it (it is further from the nose); a crease with skin in front of it on both sides is
+    the lip line even there (a registration that missed the whole lower face puts the nose tip as
+    low as the mouth)."""
     mouth = [fp_index(n) for n in F.MOUTH_FPS]
-    for nose_y, moved in ((0.03, False), (0.2, True)):
-        fp = fp0.copy()
+    for step, nose_y, moved in ((True, 0.03, False), (True, 0.2, True), (False, 0.03, True)):
+        v, f = _slit_mesh()
+        if step:  # no groove: the surface steps back 0.1 IOD below y = 0
+            v[:, 2] = 0.1 * np.exp(-(v[:, 0] ** 2 + v[:, 1] ** 2) / 0.3 ** 2) - 0.1 / (1.0 + np.exp(v[:, 1] / 0.002))
+        fp = _fps_near(v, f, np.random.default_rng(6))
         fp[mouth, 1] -= 0.15 * IOD
         fp[fp_index("nose_tip"), :2] = (0.0, nose_y * IOD)
         fp = SurfaceLocator(v, f).query(fp)[0]
         new, found = F.lock_features(v, f, fp, IOD)
         mid = new[fp_index("lip_upper_mid"), 1]
         if moved:
-            assert found["lip_upper_mid"] and abs(mid - 0.02) < 0.05 * IOD, (nose_y, mid)
+            assert found["lip_upper_mid"] and abs(mid - 0.02) < 0.05 * IOD, (step, nose_y, mid)
         else:
-            assert not found["lip_upper_mid"] and mid == fp[fp_index("lip_upper_mid"), 1], (nose_y, mid)
+            assert not found["lip_upper_mid"] and mid == fp[fp_index("lip_upper_mid"), 1], (step, nose_y, mid)
 
 
 def test_step_below_the_mouth_is_not_the_lip_line():
