@@ -215,17 +215,26 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     # One candidate per crease: the strongest row of each run of rows above the threshold.
     above = np.r_[False, col >= thr, False]
     starts, stops = np.flatnonzero(~above[:-1] & above[1:]), np.flatnonzero(above[:-1] & ~above[1:])
-    # Each candidate's depth below the nearer of its two sides (the crease's own test uses their
-    # mean): a step down in depth (the chin's lower edge over the neck, the nose's base over the
-    # lip) is no crease, though below the mean of its sides.
-    d = np.where(np.isfinite(img.depth), img.depth, np.nanmin(img.depth) - iod)
+    # Each candidate's deepest point lies below the nearer of the surface just above and just
+    # below its rows (the crease's own test uses the mean of its sides): a step down in depth (the
+    # chin's lower edge over the neck, the nose's base over the lip) is no crease, though below the
+    # mean of its sides. Holes (an open slit) count as deep, as in the strength.
+    hole = ~np.isfinite(img.depth[:, jm])
+    d = np.where(hole, np.nanmin(img.depth) - iod if (~hole).any() else 0.0, img.depth[:, jm])
     k = max(1, int(round(CREASE_OFFSET_IOD / PIXEL_IOD)))
     lines = []
     for a, b in zip(starts, stops):
         i0 = lo + a + int(np.argmax(col[a:b]))
         line = follow_crease(s, i0, jm, thr)
-        sides = min(d[max(i0 - k, 0), jm], d[min(i0 + k, h - 1), jm]) - d[i0, jm]
-        lines.append((line[2][1] - line[2][0], abs(i0 - im), line, sides > STEP_SIDE_SHARE * thr))
+        ra, rb = lo + a, lo + b - 1  # the crease's rows, and any hole they touch (an open slit)
+        while ra > 0 and hole[ra - 1]:
+            ra -= 1
+        while rb < h - 1 and hole[rb + 1]:
+            rb += 1
+        sides = min(d[max(ra - k, 0)], d[min(rb + k, h - 1)]) - d[ra:rb + 1].min()
+        lines.append((line[2][1] - line[2][0], abs(i0 - im), line, sides > STEP_SIDE_SHARE * thr, i0, sides / thr))
+    if info is not None:
+        info["candidates"] = [(img.xy(c[4], jm)[1], c[0] * PIXEL_IOD, c[5]) for c in lines]
     if not lines:
         return None
     if any(c[3] for c in lines):

@@ -107,12 +107,18 @@ def test_step_just_below_the_nose_tip_is_not_the_lip_line():
             assert not found["lip_upper_mid"] and mid == fp[fp_index("lip_upper_mid"), 1], (step, nose_y, mid)
 
 
-def test_step_below_the_mouth_is_not_the_lip_line():
+@pytest.mark.parametrize("hole", [False, True])
+def test_step_below_the_mouth_is_not_the_lip_line(hole):
     """A short chin: below the mouth the surface steps back to the neck over the mesh's whole width,
     and the warp put the mouth nearer that step than the lip line. The step lies below the mean of
     its sides, like a crease, and is wider than the lip line, but not below both of its sides: the
-    mouth moves up onto the lip line (seed 11002 moved it down onto its chin's edge)."""
+    mouth moves up onto the lip line (seed 11002 moved it down onto its chin's edge). With
+    ``hole``, the lips are apart (no triangles between them): the slit is still the crease
+    (seed 11150, decimated)."""
     v, f = _slit_mesh()
+    if hole:
+        c = v[f].mean(1)
+        f = f[~((np.abs(c[:, 1]) < 0.015) & (np.abs(c[:, 0]) < HALF_MOUTH - 0.01))]  # taller than 2 offsets
     v[:, 2] -= 0.15 / (1.0 + np.exp((v[:, 1] + 0.12) / 0.002))  # the chin's edge at y = -0.12
     fp0 = _fps_near(v, f, np.random.default_rng(6))
     mouth = [fp_index(n) for n in F.MOUTH_FPS]
