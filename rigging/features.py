@@ -52,13 +52,13 @@ CREASE_BAND_IOD = 0.3
 #: followed sideways and the lip line is the widest (the nose base spans ~0.1-0.15 IOD, the lip line
 #: ~0.5); creases within this share of the widest width count as tied, and the nearest one wins.
 CREASE_TIE = 0.8
-#: A crease at the midline whose depth lies less than this share of :data:`CREASE_DEPTH_IOD`
-#: below the nearer of its two sides (:data:`CREASE_OFFSET_IOD` above and below) is a step, not a
-#: crease, and loses to any crease that is not: a short chin's lower edge over the neck is as wide
-#: as the lip line, and deeper by the mean of its sides (seed 11002: the mouth moved onto it, FP
-#: error 16 %). Measured on 120 dev targets (seeds 11010-11039 x base, decimated, re-tessellated,
-#: face mask): every true lip line is at least 0.19 deep this way; 72 of the 87 other creases
-#: (nose bases, chin edges) are below 0.
+#: A crease at the midline whose deepest row lies less than this share of :data:`CREASE_DEPTH_IOD`
+#: below the nearer of the surface :data:`CREASE_OFFSET_IOD` above its rows and below them (past
+#: any hole they touch: an open slit) is a step, not a crease, and loses to any crease that is
+#: not: a short chin's lower edge over the neck is as wide as the lip line, and lies below the mean
+#: of its sides too (seed 11002: the mouth moved onto it, FP error 16 %). Measured on 120 dev
+#: targets (seeds 11010-11039 x base, decimated, re-tessellated, face mask): every true lip line is
+#: at least 0.25 deep this way; 67 of the 86 other creases (nose bases, chin edges) are not above 0.
 STEP_SIDE_SHARE = 0.0
 #: A crease needs skin within this distance above it and below it (an open slit's lips); else it is a
 #: border of the mesh (:func:`crease_strength`).
@@ -197,8 +197,9 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
         sub-pixel end columns (left, right: where the strength falls below :data:`CREASE_DEPTH_IOD`);
         None when there is no crease at the midline.
 
-    ``info`` (optional) receives ``step``: whether the line found is only a step in depth (no crease
-    passed :data:`STEP_SIDE_SHARE`).
+    ``info`` (optional) receives ``candidates`` (each crease's (y, width, depth below its sides
+    over :data:`CREASE_DEPTH_IOD`)) and ``step``: whether the line found is only a step in depth
+    (no candidate passed :data:`STEP_SIDE_SHARE`).
     """
     s = crease_strength(img, iod)
     h, w = s.shape
@@ -220,7 +221,7 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     # chin's lower edge over the neck, the nose's base over the lip) is no crease, though below the
     # mean of its sides. Holes (an open slit) count as deep, as in the strength.
     hole = ~np.isfinite(img.depth[:, jm])
-    d = np.where(hole, np.nanmin(img.depth) - iod if (~hole).any() else 0.0, img.depth[:, jm])
+    d = np.where(hole, np.nanmin(img.depth) - iod if (~hole).any() else 0.0, img.depth[:, jm])  # as the strength's
     k = max(1, int(round(CREASE_OFFSET_IOD / PIXEL_IOD)))
     lines = []
     for a, b in zip(starts, stops):
@@ -359,8 +360,8 @@ def lip_points(img: MouthImage, row: float, x: float) -> tuple[np.ndarray | None
     return out[0], out[1]
 
 
-def _mouth_view(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
-                , info: dict | None = None) -> tuple[MouthImage, np.ndarray, tuple | None]:
+def _mouth_view(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, *,
+                info: dict | None = None) -> tuple[MouthImage, np.ndarray, tuple | None]:
     """The mouth depth image around the lip FPs, their midline midpoint and the lip line found
     (``info``: as :func:`trace_lip_line`'s)."""
     cl, cr = fp[fp_index("mouth_corner_l")], fp[fp_index("mouth_corner_r")]
