@@ -9,6 +9,9 @@ back (:func:`rigging.mesh.load_mesh`), so that a slower or busier machine shows 
 rather than as a slower pipeline. Targets (issue 3): total <= 0.5 s at 12k and <= 4 s at 200k.
 The first ``rig()`` call of the process also builds the reference caches; its time is printed apart.
 A second table gives each stage's best-of-N CPU (process) time, which a busy machine inflates less.
+A third (``--faces N``, default 5) times N faces (seeds ``--seed`` on) at each size: the median and
+the max of their best-of-N totals, and how many re-ran the refinement on FPs locked onto their own
+features (the ``fps`` stage's re-anchoring, which most faces take and the first seed may not).
 """
 from __future__ import annotations
 
@@ -84,6 +87,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
     ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--faces", type=int, default=5, help="faces timed at each size for the third table")
     ap.add_argument("--profile", choices=list(SIZES), help="cProfile one rig() call at this size instead")
     ap.add_argument("--top", type=int, default=30)
     args = ap.parse_args(argv)
@@ -130,6 +134,19 @@ def main(argv=None) -> int:
     print(f"{'size':<6} {'tris':>7} " + " ".join(f"{s:>9}" for s in STAGES))
     for name, tris, row in cpu_rows:
         print(f"{name:<6} {tris:>7} " + " ".join(f"{row.get(s, 0.0):>9.3f}" for s in STAGES))
+    if args.faces > 1:
+        seeds = range(args.seed, args.seed + args.faces)
+        print(f"over {args.faces} faces (seeds {seeds.start}-{seeds.stop - 1}), best of {args.repeat} each:")
+        print(f"{'size':<6} {'median':>8} {'max':>8} {'re-anchored':>12}")
+        per_seed = {sd: (meshes if sd == args.seed else speed_meshes(ref, sd, list(meshes))) for sd in seeds}
+        for name in meshes:
+            totals, again = [], 0
+            for sd in seeds:
+                mesh = Mesh(*per_seed[sd][name])
+                runs = [rig(mesh, ref).report for _ in range(args.repeat)]
+                totals.append(min(r["timings_s"]["total"] for r in runs))
+                again += bool(runs[0].get("reanchored"))
+            print(f"{name:<6} {np.median(totals):>8.3f} {max(totals):>8.3f} {again:>8d}/{len(totals)}", flush=True)
     return 0
 
 

@@ -59,9 +59,15 @@ TARGET_SAMPLES = 2500
 #: When a locked FP (rigging.features) moved more than this (fraction of the IOD) from where the
 #: refinement put it, the refinement runs again with the locked FPs as anchors ...
 REANCHOR_IOD = 0.04
-#: ... on this schedule ((stiffness, anchor weight, rounds) as rigging.refine.NICP_SCHEDULE).
-#: (three rounds per stiffness: two measured worse here, p90 FP error 3.63 -> 3.71 % on 48 dev targets).
-ANCHORED_SCHEDULE = ((100.0, 0.01, 3), (30.0, 0.01, 3), (10.0, 0.01, 3), (3.0, 0.01, 3), (1.0, 0.01, 3))
+#: ... on this schedule ((stiffness, anchor weight, rounds) as rigging.refine.NICP_SCHEDULE), from
+#: where the refinement ended (the stiffness still measures the deformation from the rest shape).
+#: Measured against three rounds per stiffness from the rest shape (15 rounds, as before): on 120
+#: fresh targets (seeds 11040-11059 x 6 variants) FP p90 3.68 -> 3.60 %, max 4.89 -> 4.83 %
+#: (median 2.39 both), weight error 0.0562 -> 0.0550, deformation ratio (four units) 1.310 ->
+#: 1.306; on 120 others (12100-12119) median 2.46 -> 2.48 %, p90 3.47 -> 3.35 %, max 4.94 ->
+#: 4.82 %, weight error 0.0546 -> 0.0542, 1.303 -> 1.302; lip bleed the same on both. Most
+#: generated faces take this path, so it is a third of their refinement time saved.
+ANCHORED_SCHEDULE = ((100.0, 0.01, 2), (30.0, 0.01, 2), (10.0, 0.01, 2), (3.0, 0.01, 2), (1.0, 0.01, 2))
 
 #: The refinement's schedule ((stiffness, anchor weight, rounds)): rigging.refine.NICP_SCHEDULE's
 #: stiffnesses with two rounds each instead of three. Measured on 48 dev targets (12 seeds x 4
@@ -407,6 +413,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     fp_w = fwd(ref.fp_positions)
     fp_snap, _, _, snap_d = tloc.query(fp_w)
     feature_info: dict = {}
+    reanchor = False
     if not paper:
         # FPs on sharp features locked onto the target's own features (rigging.features): mouth
         # corners at the ends of the lip crease (the lip halfway points follow), jaw points below them.
@@ -414,7 +421,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
 
         fp_lock, locked = lock_features(v, fs, fp_snap, iod, info=feature_info, line_offset=rc.line_offset)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
-        reanchor = False
         if len(moved):
             before = fp_snap[moved].copy()
             fp_snap[moved] = tloc.query(fp_lock[moved])[0]
@@ -426,7 +432,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             a_w = ANCHORED_SCHEDULE[0][1]
             xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[moved], eye_s]),
                                     np.vstack([fp_snap[moved], eye_t]), iod, tar_vertex_normals=tn_v,
-                                    schedule=ANCHORED_SCHEDULE,
+                                    schedule=ANCHORED_SCHEDULE, start=xdef,
                                     anchor_weights=_anchor_shares(len(moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w))
             fwd, inv = _refined_warps(fv, ff, xdef, iod)
             locked_pos = fp_snap[moved]
@@ -507,6 +513,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "rigid_parts": rigid_parts,
         "projection": projection,
         "eye_openings": int(n_eyes),
+        "reanchored": bool(reanchor),
     }
     debug = {"sim": sim, "landmarks": lm, "tdepth": tdepth, "warped": warped, "inside": inside, "fwd": fwd,
              "ref_cache": rc, "fp_ref_frame": fp_snap, "target_ref_frame": v, "skin_faces": fs}
