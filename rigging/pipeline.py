@@ -66,7 +66,7 @@ REANCHOR_IOD = 0.04
 #: (median 2.39 both), weight error 0.0562 -> 0.0550, deformation ratio (four units) 1.310 ->
 #: 1.306; on 120 others (12100-12119) median 2.46 -> 2.48 %, p90 3.47 -> 3.35 %, max 4.94 ->
 #: 4.82 %, weight error 0.0546 -> 0.0542, 1.303 -> 1.302; lip bleed the same on both. Most
-#: generated faces take this path, so it is a third of their refinement time saved.
+#: generated faces take this path: a third of this second refinement's time saved on them.
 ANCHORED_SCHEDULE = ((100.0, 0.01, 2), (30.0, 0.01, 2), (10.0, 0.01, 2), (3.0, 0.01, 2), (1.0, 0.01, 2))
 
 #: The refinement's schedule ((stiffness, anchor weight, rounds)): rigging.refine.NICP_SCHEDULE's
