@@ -97,6 +97,24 @@ def rasterize_depth(
     return depth.reshape(h, w), tri_id.reshape(h, w)
 
 
+
+def depth_patch(vertices: np.ndarray, faces: np.ndarray, centre, half_width: float, half_height: float,
+                pixel: float) -> np.ndarray:
+    """Frontal depth image (H, W) of the box ``centre`` (x, y) +- (``half_width``, ``half_height``),
+    ``pixel`` per pixel (:func:`rasterize_depth`; column 0's centre at x = cx - half_width + pixel/2,
+    row 0's at y = cy + half_height - pixel/2). Only the triangles with a corner within 1.3 times the
+    box's half sizes are drawn, so the cost follows the box, not the mesh (the mouth and eye
+    images of :mod:`rigging.features` and :mod:`rigging.eyes`)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    cx, cy = float(centre[0]), float(centre[1])
+    bounds = ((cx - half_width, cx + half_width), (cy - half_height, cy + half_height))
+    w = int(round(2 * half_width / pixel))
+    h = int(round(2 * half_height / pixel))
+    inb = (np.abs(v[:, 0] - cx) < half_width * 1.3) & (np.abs(v[:, 1] - cy) < half_height * 1.3)
+    depth, _ = rasterize_depth(v, f[inb[f].any(1)], bounds, (h, w))
+    return depth
+
 #: Row spans of :func:`_raster_chunk` are widened by this many pixels on each side; a triangle uses
 #: them only when its shape keeps every pixel the inside test accepts well within that margin.
 _SPAN_MARGIN = 1e-2

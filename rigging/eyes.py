@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigging.depth import rasterize_depth
+from rigging.depth import depth_patch
 from rigging.rig import fp_index
 
 #: Pixel size of the eye depth image (0.35 mm on an adult).
@@ -99,16 +99,10 @@ def find_eye_rim(vertices: np.ndarray, faces: np.ndarray, inner: np.ndarray, out
     hw, hh = EYE_HALF_WIDTH_IOD * iod, EYE_HALF_HEIGHT_IOD * iod
     c = 0.5 * (np.asarray(inner, dtype=np.float64) + np.asarray(outer, dtype=np.float64))
     bounds = ((c[0] - hw, c[0] + hw), (c[1] - hh, c[1] + hh))
-    w, h = int(round(2 * hw / pix)), int(round(2 * hh / pix))
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    inb = (np.abs(v[:, 0] - c[0]) < hw * 1.3) & (np.abs(v[:, 1] - c[1]) < hh * 1.3)
-    sel = f[inb[f].any(1)]
-    if len(sel) == 0:
-        return None
-    depth, _ = rasterize_depth(v, sel, bounds, (h, w))
+    depth = depth_patch(vertices, faces, c, hw, hh, pix)
+    h, w = depth.shape
     finite = np.isfinite(depth)
-    if finite.mean() < 0.5:
+    if finite.mean() < 0.5:  # also where no triangle is near
         return None
     filled = np.where(finite, depth, np.nanmin(depth) - iod)
     k = max(3, int(round(CLOSING_IOD / EYE_PIXEL_IOD)) | 1)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigging.depth import rasterize_depth
+from rigging.depth import depth_patch, rasterize_depth
 from rigging.rig import fp_index
 
 #: Pixel size of the mouth depth image: 0.3 mm on an adult (IOD ~ 87 mm).
@@ -152,14 +152,7 @@ def render_mouth(vertices: np.ndarray, faces: np.ndarray, centre: np.ndarray, io
     pix = PIXEL_IOD * iod
     hw, hh = HALF_WIDTH_IOD * iod, HALF_HEIGHT_IOD * iod
     cx, cy = float(centre[0]), float(centre[1])
-    bounds = ((cx - hw, cx + hw), (cy - hh, cy + hh))
-    w = int(round(2 * hw / pix))
-    h = int(round(2 * hh / pix))
-    # Only the triangles with a corner in (a margin around) the box: the rasteriser's cost follows them.
-    v = vertices
-    inb = (np.abs(v[:, 0] - cx) < hw * 1.3) & (np.abs(v[:, 1] - cy) < hh * 1.3)
-    sel = faces[inb[faces].any(1)]
-    depth, _ = rasterize_depth(v, sel, bounds, (h, w))
+    depth = depth_patch(vertices, faces, (cx, cy), hw, hh, pix)
     return MouthImage(depth, cx - hw + 0.5 * pix, cy + hh - 0.5 * pix, pix)
 
 
