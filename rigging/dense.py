@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+from rigging.kdtree import KDTree
 
 from rigging.depth import rasterize_depth
 from rigging.geometry import SurfaceLocator
@@ -55,7 +55,7 @@ def crop_to_face(vertices: np.ndarray, landmarks: np.ndarray, iod: float, *, rad
     Distances are exact up to ``radius_iod``; beyond it they read inf (outside the crop, where only
     "outside" matters).
     """
-    d, _ = cKDTree(landmarks).query(vertices, distance_upper_bound=radius_iod * iod)
+    d, _ = KDTree(landmarks).query(vertices, distance_upper_bound=radius_iod * iod)
     d = d / iod
     return d < radius_iod, d
 
@@ -69,7 +69,7 @@ def warp_points(warp, points: np.ndarray, *, max_points: int = WARP_SAMPLES, see
         return np.asarray(warp(p), dtype=np.float64)
     pick = np.sort(np.random.default_rng(seed).choice(len(p), max_points, replace=False))
     disp = np.asarray(warp(p[pick]), dtype=np.float64) - p[pick]
-    d, nn = cKDTree(p[pick]).query(p, k=4)
+    d, nn = KDTree(p[pick]).query(p, k=4)
     w = 1.0 / np.maximum(d, 1e-12)
     exact = d[:, 0] < 1e-12
     w[exact] = 0.0
@@ -195,7 +195,7 @@ class ClosestProjector:
         self.f = np.asarray(faces, dtype=np.int64)
         pts = np.einsum("sk,mkd->msd", _SAMPLE_BARY, self.v[self.f]).reshape(-1, 3)
         self.sample_tri = np.repeat(np.arange(len(self.f)), len(_SAMPLE_BARY))
-        self.tree = cKDTree(pts)
+        self.tree = KDTree(pts)
         self.cand = _edge_neighbours(self.f)  # (m, 4)
         t = self.v[self.f]
         self.size = np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2).max(1)  # longest edge (m,)
@@ -287,7 +287,7 @@ def compatible_match(points: np.ndarray, normals: np.ndarray, mesh_v: np.ndarray
     samples = np.einsum("sk,mkd->msd", _SAMPLE_BARY, tv).reshape(-1, 3)
     owner = np.repeat(np.arange(len(mesh_f)), len(_SAMPLE_BARY))
     k = min(k, len(samples))
-    _, si = cKDTree(samples).query(p, k=k)
+    _, si = KDTree(samples).query(p, k=k)
     cand = owner[si.reshape(len(p), k)]  # repeats are harmless
     f = mesh_f[cand.ravel()]
     pp = np.repeat(p, k, axis=0)

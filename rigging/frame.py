@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import fft, ndimage
-from scipy.spatial import cKDTree
+from rigging.kdtree import KDTree
 
 from rigging.depth import DepthFn, DepthImage, render_depth
 from rigging.rbf import Similarity, fit_similarity
@@ -271,7 +271,7 @@ def _placement(template, img, pt, k, ij, shape) -> Similarity:
 
 def refine_similarity(ref_points: np.ndarray, target_points: np.ndarray, init: Similarity, *,
                       iterations: int = 20, keep: float = 0.8, with_rotation: bool = True,
-                      tree: cKDTree | None = None, ref_normals: np.ndarray | None = None,
+                      tree: KDTree | None = None, ref_normals: np.ndarray | None = None,
                       target_normals: np.ndarray | None = None) -> tuple[Similarity, float]:
     """Trimmed similarity ICP: reference face points onto the target point set.
 
@@ -288,7 +288,7 @@ def refine_similarity(ref_points: np.ndarray, target_points: np.ndarray, init: S
     -------
     (Similarity target -> reference, mean trimmed residual in reference units)
     """
-    tree = tree or cKDTree(target_points)
+    tree = tree or KDTree(target_points)
     sim = init  # target -> ref
     res = np.inf
     for it in range(iterations):
@@ -352,7 +352,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     used = used_vertices(faces, len(vertices))
     pts = vertices[used]
     tn = vertex_normals(vertices, faces)[used]
-    tree = cKDTree(pts)
+    tree = KDTree(pts)
     rng = np.random.default_rng(0)
     pick = rng.choice(len(ref_points), size=min(600, len(ref_points)), replace=False)
     sub = ref_points[pick]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
+from rigging.kdtree import KDTree
 
 
 def closest_point_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
@@ -95,12 +95,12 @@ class SurfaceLocator:
         # Corner coordinates per face, as (3 corners, 3 coordinates, m) rows for the closest-point math.
         self._corners = np.ascontiguousarray(self.vertices[self.faces].transpose(1, 2, 0))
         self.centroids = self._corners.mean(0).T
-        self.ctree = cKDTree(self.centroids)
+        self.ctree = KDTree(self.centroids)
         n = len(self.vertices)
         flat = self.faces.ravel()
         used = used_vertices(flat, n)
         self.vtree_ids = used
-        self.vtree = cKDTree(self.vertices[used])
+        self.vtree = KDTree(self.vertices[used])
         # vertex -> up to 8 incident faces
         vf = np.full((n, 8), -1, dtype=np.int64)
         # A stable argsort of the corners by vertex, as one sort of unique keys (vertex, position).

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
+from rigging.kdtree import KDTree
 
 from rigging import descriptors
 from rigging.depth import DepthImage
@@ -153,7 +153,7 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
         added = 0
         if len(ps):
             if len(src_px):
-                d, _ = cKDTree(src_px).query(ps)
+                d, _ = KDTree(src_px).query(ps)
                 new = d > dedupe
                 ps, pt = ps[new], pt[new]
             added = len(ps)

@@ -375,9 +375,9 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             vs = v[used_s]
             cand = used_s[((vs >= lo) & (vs <= hi)).all(1)]
             tp, tn = v[cand], tn_v[cand]
-        from scipy.spatial import cKDTree
+        from rigging.kdtree import KDTree
 
-        dd, _ = cKDTree(approx).query(tp)
+        dd, _ = KDTree(approx).query(tp)
         near = dd < 0.1 * iod
         tp, tn = tp[near], tn[near]
         if len(tp) > TARGET_SAMPLES:

@@ -152,9 +152,9 @@ class RBFWarp:
         c = src if centers is None else np.asarray(centers, dtype=np.float64)
         self.centers = c
         if sigma is None and kernel == "gaussian":
-            from scipy.spatial import cKDTree
+            from rigging.kdtree import KDTree
 
-            dd, _ = cKDTree(c).query(c, k=2) if len(c) > 1 else (np.ones((1, 2)), None)
+            dd, _ = KDTree(c).query(c, k=2) if len(c) > 1 else (np.ones((1, 2)), None)
             sigma = 3.0 * float(np.median(dd[:, 1])) if len(c) > 1 else 1.0
         self.sigma = float(sigma or 1.0)
         # Centre and scale for conditioning.

@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+from rigging.kdtree import KDTree
 
 from rigging.geometry import SurfaceLocator, unique_edges, vertex_normals
 from rigging.rbf import RBFWarp
@@ -108,7 +108,7 @@ def nonrigid_icp(ref_pts: np.ndarray, ref_normals: np.ndarray, tar_pts: np.ndarr
         lim = MAX_PAIR_DISTANCE * iod * (1.0 if r else 2.0)
         ok = (d < lim) & (cos > MIN_NORMAL_COS)
         # Reverse pairs: target samples to the nearest warped reference sample.
-        tree = cKDTree(w)
+        tree = KDTree(w)
         d2, j = tree.query(tar_pts)
         cos2 = (tar_normals * ref_normals[j]).sum(1)
         ok2 = (d2 < lim) & (cos2 > MIN_NORMAL_COS)
@@ -425,7 +425,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         rhs = w[:, None] * cl
         diag = w.copy()
         if reverse_weight > 0 and len(tar_pts):
-            d2, j = cKDTree(x).query(tar_pts)
+            d2, j = KDTree(x).query(tar_pts)
             ok2 = (d2 < lim) & ((tar_normals * nx[j]).sum(1) > MIN_NORMAL_COS)
             jj = j[ok2]
             cnt = np.bincount(jj, minlength=n).astype(np.float64)

@@ -136,7 +136,7 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
     With ``lip_line`` ((k, 2) as in :func:`resolve_lip_conflicts`), each FP's paths start on its
     own lip's side of the line (:data:`LIP_SEED_DY_IOD`; front-facing where ``normals`` are given).
     """
-    from scipy.spatial import cKDTree
+    from rigging.kdtree import KDTree
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -145,7 +145,7 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
     reach = np.linalg.norm(lips - centre, axis=1).max() + region_iod * iod
     near = np.flatnonzero(((v - centre) ** 2).sum(1) < reach * reach)
     if len(near):
-        d, _ = cKDTree(lips).query(v[near], distance_upper_bound=region_iod * iod)
+        d, _ = KDTree(lips).query(v[near], distance_upper_bound=region_iod * iod)
         near = near[np.isfinite(d)]
     local = np.full(len(v), -1, dtype=np.int64)
     local[near] = np.arange(len(near))
@@ -158,7 +158,7 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
     g = _local_edge_graph(v[near], lf)
     reached = np.unique(lf)
     vr = v[near][reached]
-    _, nn = cKDTree(vr).query(lips)
+    _, nn = KDTree(vr).query(lips)
     src = reached[nn]
     k = len(_UPPER)
     if lip_line is not None and len(lip_line) >= 2 and LIP_SEED_DY_IOD > 0:
