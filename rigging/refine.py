@@ -344,11 +344,24 @@ class _VertexPlanes:
         target's boundary, distance to the vertex used). With ``nx`` (the points' normals) and
         ``mu`` > 0: the vertex among the ``k`` nearest minimising ``d^2 + (mu (1 - cos))^2``."""
         if mu > 0 and nx is not None:
-            dk, jk = self.tree.query(x, k=k)
-            cost = dk ** 2 + (mu * (1.0 - (self.n[jk] * nx[:, None, :]).sum(2))) ** 2
-            b = np.argmin(cost, axis=1)
-            r = np.arange(len(x))
-            d, j = dk[r, b], jk[r, b]
+            # The nearest vertex wins unless the second nearest is nearer than the nearest's cost
+            # (every other cost is at least its squared distance): only those points (10-25 % of
+            # the patch per round) need all k neighbours. The same choice as the argmin over the
+            # k nearest, in half the time.
+            k = max(1, min(k, self.tree.n))
+            d2, j2 = self.tree.query(x, k=2) if k >= 2 else (None, None)
+            if d2 is None:
+                d, j = self.tree.query(x)
+            else:
+                d, j = d2[:, 0].copy(), j2[:, 0].copy()
+                cost1 = d ** 2 + (mu * (1.0 - (self.n[j] * nx).sum(1))) ** 2
+                hard = np.flatnonzero(d2[:, 1] ** 2 < cost1)
+                if len(hard):
+                    dk, jk = self.tree.query(x[hard], k=k)
+                    cost = dk ** 2 + (mu * (1.0 - (self.n[jk] * nx[hard][:, None, :]).sum(2))) ** 2
+                    b = np.argmin(cost, axis=1)
+                    r = np.arange(len(hard))
+                    d[hard], j[hard] = dk[r, b], jk[r, b]
         else:
             d, j = self.tree.query(x)
         n = self.n[j]
