@@ -240,13 +240,27 @@ def _anchor_shares(n_fp: int, n_eye: int, eye_ratio: float) -> np.ndarray:
     return np.r_[np.full(n_fp, n / max(n_fp, 1)), np.full(n_eye, eye_ratio * n / max(n_eye, 1))]
 
 
-def _refined_warps(fv: np.ndarray, ff: np.ndarray, xdef: np.ndarray, iod: float) -> tuple[MeshWarp, MeshWarp]:
+def _refined_warps(fv: np.ndarray, ff: np.ndarray, xdef: np.ndarray, iod: float) -> tuple[MeshWarp, "_InverseWarp"]:
     """(reference -> target, target -> reference) warps of the reference face mesh ``(fv, ff)``
     refined to ``xdef``; the inverse falls back to a smooth warp off the mesh."""
-    fwd = MeshWarp(fv, ff, xdef, cache=True)
-    inv = MeshWarp(xdef, ff, fv)
-    inv.fallback = smooth_warp(xdef, fv, iod)
-    return fwd, inv
+    return MeshWarp(fv, ff, xdef, cache=True), _InverseWarp(fv, ff, xdef, iod)
+
+
+class _InverseWarp:
+    """Target -> reference by the refined patch (a :class:`MeshWarp` with a smooth fallback), built
+    when first called: a rig that re-anchors replaces its first refinement's before using it (a
+    locator and a Gaussian RBF fit saved, about 10 ms at 12k)."""
+
+    def __init__(self, fv: np.ndarray, ff: np.ndarray, xdef: np.ndarray, iod: float) -> None:
+        self._args = (fv, ff, xdef, iod)
+        self._warp: MeshWarp | None = None
+
+    def __call__(self, p: np.ndarray) -> np.ndarray:
+        if self._warp is None:
+            fv, ff, xdef, iod = self._args
+            self._warp = MeshWarp(xdef, ff, fv)
+            self._warp.fallback = smooth_warp(xdef, fv, iod)
+        return self._warp(p)
 
 
 def rig(target, reference: Rig | None = None, *, method: str = "full",
