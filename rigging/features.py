@@ -183,6 +183,9 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Find the lip line: every crease crossing the midline within :data:`CREASE_BAND_IOD` of
     ``mid_xy`` is followed sideways (:func:`follow_crease`) and the widest wins (:data:`CREASE_TIE`).
+    Where no crease crosses the midline (lips pressed flat together there), the nearest crease on
+    each side within :data:`MIDLINE_GAP_IOD` is traced and the two halves are joined
+    (:func:`_join_halves`).
 
     Returns
     -------
@@ -191,20 +194,60 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
         None when there is no crease at the midline.
 
     ``info`` (optional) receives ``candidates`` (each crease's (y, width, depth below its sides
-    over :data:`CREASE_DEPTH_IOD`)) and ``step``: whether the line found is only a step in depth
-    (no candidate passed :data:`STEP_SIDE_SHARE`).
+    over :data:`CREASE_DEPTH_IOD`)), ``step``: whether the line found is only a step in depth
+    (no candidate passed :data:`STEP_SIDE_SHARE`), and ``joined`` when the line is two halves.
     """
     s = crease_strength(img, iod)
     h, w = s.shape
-    thr = CREASE_DEPTH_IOD * iod
     jm = int(round(img.col(mid_xy[0])))
-    im = (img.y0 - mid_xy[1]) / img.pixel
-    band = int(round(CREASE_BAND_IOD / PIXEL_IOD))
     if not 0 <= jm < w:
         return None
+    lines = _column_creases(img, s, iod, mid_xy, jm)
+    if info is not None:
+        info["candidates"] = [(img.xy(c[4], jm)[1], c[0] * PIXEL_IOD, c[5]) for c in lines]
+    if lines:
+        return _pick_crease(lines, info)
+    # No crease at the midline: the nearest column with one on each side, within the gap allowed.
+    reach = int(round(MIDLINE_GAP_IOD / PIXEL_IOD))
+    halves = []
+    for step in (-1, 1):
+        for o in range(1, reach + 1):
+            j = jm + step * o
+            if not 0 <= j < w:
+                break
+            cand = _column_creases(img, s, iod, mid_xy, j)
+            if cand:
+                halves.append(_pick_crease(cand, None))
+                break
+    if len(halves) < 2:
+        return None
+    joined = _join_halves(halves[0], halves[1], jm)
+    if joined is not None and info is not None:
+        info["joined"] = True
+        info["step"] = False
+    return joined
+
+
+#: Where no crease crosses the midline, a crease within this distance (IOD) of it on each side is
+#: looked for, and the two are joined into one lip line if they meet at about the same height
+#: (:data:`JOIN_ROWS_IOD`). seed13060/subdivided_100k: a smoothing subdivision closed the slit's
+#: middle 0.1 IOD flat, no lip line was found, and 1525 upper-lip vertices took lower-lip weight.
+MIDLINE_GAP_IOD = 0.1
+#: ... the most the two halves' inner ends may differ in height (IOD).
+JOIN_ROWS_IOD = 0.03
+
+
+def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, jm: int) -> list:
+    """The creases crossing column ``jm`` within :data:`CREASE_BAND_IOD` of ``mid_xy``'s height,
+    each followed sideways: (width, rows from the mid height, line, is a crease (not a step), row,
+    depth below its sides over the threshold)."""
+    h, w = s.shape
+    thr = CREASE_DEPTH_IOD * iod
+    im = (img.y0 - mid_xy[1]) / img.pixel
+    band = int(round(CREASE_BAND_IOD / PIXEL_IOD))
     lo, hi = max(int(im) - band, 0), min(int(im) + band + 1, h)
     if hi <= lo:
-        return None
+        return []
     col = s[lo:hi, jm]
     # One candidate per crease: the strongest row of each run of rows above the threshold.
     above = np.r_[False, col >= thr, False]
@@ -227,10 +270,12 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
             rb += 1
         sides = min(d[max(ra - k, 0)], d[min(rb + k, h - 1)]) - d[ra:rb + 1].min()
         lines.append((line[2][1] - line[2][0], abs(i0 - im), line, sides > STEP_SIDE_SHARE * thr, i0, sides / thr))
-    if info is not None:
-        info["candidates"] = [(img.xy(c[4], jm)[1], c[0] * PIXEL_IOD, c[5]) for c in lines]
-    if not lines:
-        return None
+    return lines
+
+
+def _pick_crease(lines: list, info: dict | None):
+    """The lip line among a column's creases: creases before steps, then the widest (within
+    :data:`CREASE_TIE`), then the nearest the mid height."""
     if any(c[3] for c in lines):
         lines = [c for c in lines if c[3]]
     if info is not None:
@@ -238,6 +283,24 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     widest = max(c[0] for c in lines)
     tied = [c for c in lines if c[0] >= CREASE_TIE * widest]
     return min(tied, key=lambda c: c[1])[2]
+
+
+def _join_halves(left: tuple, right: tuple, jm: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """One lip line from a crease left of column ``jm`` and one right of it (as
+    :func:`follow_crease` gives them), the rows across the gap between them interpolated; None when
+    they overlap, do not reach the gap's sides, or meet at different heights."""
+    (lc, lr, le), (rc, rr, re_) = left, right
+    if lc[-1] >= jm or rc[0] <= jm:
+        # A half that goes on past the midline (bridged) is the whole line.
+        whole = left if lc[-1] >= jm else right
+        return whole if whole[0][0] <= jm <= whole[0][-1] else None
+    if abs(lr[-1] - rr[0]) * PIXEL_IOD > JOIN_ROWS_IOD:
+        return None
+    gap = np.arange(lc[-1] + 1, rc[0])
+    t = (gap - lc[-1]) / float(rc[0] - lc[-1])
+    cols = np.r_[lc, gap, rc]
+    rows = np.r_[lr, lr[-1] + t * (rr[0] - lr[-1]), rr]
+    return cols, rows, np.array([le[0], re_[1]])
 
 
 def follow_crease(s: np.ndarray, i0: int, jm: int, thr: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

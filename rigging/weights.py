@@ -110,6 +110,12 @@ LIP_CONTACT_NY = 0.7
 #: on 240 fresh targets (40 seeds x 6 variants) 238 -> 212, FPs unchanged.
 LIP_SLIT_DY_IOD = 0.015
 LIP_SLIT_NY = 0.3
+#: ... unless the geodesics decide by more than this (IOD, |g_upper - g_lower|): an open slit's
+#: lips are separate sheets, and a smoothing subdivision bends the upper lip's last rows to face
+#: up (seed13035/subdivided_100k: 32 upper-lip vertices bled, geodesics -0.15 to -0.24 IOD for
+#: the upper lip). On 60 fresh targets (seeds 13040-13059 x decimated, re-tessellated,
+#: subdivided): lip bleed 110 -> 98 (0.15), 95 (0.1, one more on a decimated face), 96 (0.07).
+LIP_SLIT_GEO_IOD = 0.15
 #: Each lip FP's geodesics start at the nearest vertex on its own side of the lip line by at least
 #: this much (IOD), on a front-facing surface, if one is within :data:`LIP_SEED_MAX_IOD` of it: an
 #: FP a little off (at the slit) would otherwise start them on the other lip. Fixed the two
@@ -252,6 +258,8 @@ def resolve_lip_conflicts(dense: np.ndarray, vertices: np.ndarray, faces: np.nda
             contact = by_line & (np.abs(ny) > LIP_CONTACT_NY)
             upper = np.where(contact, ny < 0, upper)
             slit = inspan & (np.abs(dy) < LIP_SLIT_DY_IOD * iod) & (np.abs(ny) > LIP_SLIT_NY)
+            with np.errstate(invalid="ignore"):
+                slit &= ~(np.abs(diff) > LIP_SLIT_GEO_IOD)
             upper = np.where(slit, ny < 0, upper)
     before = w.copy()
     wu_new = np.where(upper[:, None], w[:, _UPPER] + w[:, _LOWER], 0.0)

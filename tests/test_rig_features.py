@@ -10,11 +10,12 @@ IOD = 1.0
 HALF_MOUTH = 0.2  # the synthetic crease runs over |x| < HALF_MOUTH (its corners)
 
 
-def _slit_mesh(open_slit: bool = False, weak: tuple[float, float] | None = None):
+def _slit_mesh(open_slit: bool = False, weak: tuple[float, float] | None = None,
+               flat: tuple[float, float] | None = None):
     """A height field: a lip bump crossed at y = 0 by a crease over |x| < HALF_MOUTH, which ends
     sharply there. Rows are dense near the crease (it is ~1 % IOD wide). ``weak`` (x0, x1): there the
     crease is only 0.75 of the lip line's depth threshold deep (a coarse mesh's lip line between its
-    vertices)."""
+    vertices). ``flat`` (x0, x1): there no crease at all (lips pressed flat together)."""
     xs = np.arange(-0.4, 0.4001, 0.004)
     ys = np.unique(np.r_[np.linspace(-0.3, 0.3, 41), np.linspace(-0.03, 0.03, 41)])
     x, y = np.meshgrid(xs, ys)
@@ -23,6 +24,8 @@ def _slit_mesh(open_slit: bool = False, weak: tuple[float, float] | None = None)
     depth = 0.2 if open_slit else 0.03
     if weak is not None:
         depth = np.where((x > weak[0]) & (x < weak[1]), 0.75 * F.CREASE_DEPTH_IOD * IOD, depth)
+    if flat is not None:
+        depth = np.where((x > flat[0]) & (x < flat[1]), 0.0, depth)
     z = z - depth * fade * np.exp(-(y / 0.005) ** 2)
     v = np.c_[x.ravel(), y.ravel(), z.ravel()]
     n, m = len(ys), len(xs)
@@ -149,6 +152,26 @@ def test_lip_line_goes_on_through_a_weak_stretch():
     for name, sgn in (("mouth_corner_l", 1.0), ("mouth_corner_r", -1.0)):
         p = new[fp_index(name)]
         assert abs(p[0] - sgn * HALF_MOUTH) < 0.01 * IOD and abs(p[1]) < 0.01 * IOD, (name, p)
+
+
+def test_lip_line_with_a_flat_middle_is_joined_from_its_halves(monkeypatch):
+    """No crease at the midline (the lips pressed flat for 0.1 IOD there, as a smoothing
+    subdivision leaves a closed slit): the halves on either side are traced and joined, so both
+    corners are found; without the search beside the midline there is no lip line at all."""
+    v, f = _slit_mesh(flat=(-0.05, 0.05))
+    fp = _fps_near(v, f, np.random.default_rng(3))
+    info = {}
+    new, found = F.lock_features(v, f, fp, IOD, info=info)
+    assert found["mouth_corner_l"] and found["mouth_corner_r"]
+    for name, sgn in (("mouth_corner_l", 1.0), ("mouth_corner_r", -1.0)):
+        p = new[fp_index(name)]
+        assert abs(p[0] - sgn * HALF_MOUTH) < 0.01 * IOD and abs(p[1]) < 0.01 * IOD, (name, p)
+    line = info["lip_line"]
+    assert line[0, 0] < -0.19 and line[-1, 0] > 0.19 and np.abs(line[:, 1]).max() < 0.01
+    monkeypatch.setattr(F, "MIDLINE_GAP_IOD", 0.0)
+    info = {}
+    new, found = F.lock_features(v, f, fp, IOD, info=info)
+    assert not found["mouth_corner_l"] and not found["mouth_corner_r"] and "lip_line" not in info
 
 
 def test_mouth_missed_by_two_lip_heights_next_to_the_mesh_border():

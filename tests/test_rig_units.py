@@ -246,6 +246,32 @@ def test_surface_facing_decides_at_the_lip_line_over_the_geodesics():
     assert out[higher][:, lo].sum() == 0.0 and out[higher][:, up].sum() > 0.0
 
 
+def test_open_slit_keeps_its_geodesics_where_a_row_faces_the_other_way(monkeypatch):
+    """An open slit (the lips are separate sheets: the geodesics go round the corners and decide
+    clearly), its upper lip's last row facing up (as a smoothing subdivision bends it): the facing
+    rule at the line does not overrule geodesics that clear (:data:`LIP_SLIT_GEO_IOD`); with the
+    limit off it does, and the row bleeds."""
+    import rigging.weights as wmod
+    from rigging.weights import LIP_SLIT_DY_IOD, lip_sides, resolve_lip_conflicts
+
+    v, f, fp = _mouth_grid()
+    up, lo, d = _random_lip_weights(len(v), seed=13)
+    line = np.array([[-0.8, 0.012], [0.0, 0.012], [0.8, 0.012]])  # a little high, in the slit
+    row = np.flatnonzero(np.isclose(v[:, 1], 0.025) & (np.abs(v[:, 0]) < 0.5))
+    assert len(row) > 10 and np.abs(v[row, 1] - 0.012).max() < LIP_SLIT_DY_IOD
+    near, gu, gl = lip_sides(v, f, fp, 1.0)
+    pos = {int(k): i for i, k in enumerate(near)}
+    diff = np.array([gu[pos[r]] - gl[pos[r]] for r in row])
+    assert (diff < -wmod.LIP_SLIT_GEO_IOD).all()  # the geodesics say upper, clearly
+    normals = np.tile([0.0, -0.3, 0.954], (len(v), 1))
+    normals[row] = [0.0, 0.6, 0.8]
+    out, _ = resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0, lip_line=line, normals=normals)
+    assert out[row][:, lo].sum() == 0.0 and out[row][:, up].sum() > 0.0
+    monkeypatch.setattr(wmod, "LIP_SLIT_GEO_IOD", np.inf)
+    out, _ = resolve_lip_conflicts(d, v, f, fp, np.arange(len(v)), 1.0, lip_line=line, normals=normals)
+    assert out[row][:, up].sum() == 0.0 and out[row][:, lo].sum() > 0.0
+
+
 def test_lip_geodesics_start_on_their_own_side_of_the_lip_line(monkeypatch):
     """The lower-lip FPs sit just above the slit, on the upper lip (a registration a little off):
     their geodesics would start on the upper lip and claim it. With the lip line, each FP's paths
