@@ -205,9 +205,11 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     lines = _column_creases(img, s, iod, mid_xy, jm)
     if info is not None:
         info["candidates"] = [(img.xy(c[4], jm)[1], c[0] * PIXEL_IOD, c[5]) for c in lines]
-    if lines:
+    if any(c[3] for c in lines):
         return _pick_crease(lines, info)
-    # No crease at the midline: the nearest column with one on each side, within the gap allowed.
+    # No crease crosses the midline (lips pressed flat together there, or a stretch too shallow
+    # at that column): the nearest column with one on each side, within MIDLINE_GAP_IOD; a crease
+    # found so beats a step at the midline, as it does among the midline's own candidates.
     reach = int(round(MIDLINE_GAP_IOD / PIXEL_IOD))
     halves = []
     for step in (-1, 1):
@@ -215,17 +217,23 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
             j = jm + step * o
             if not 0 <= j < w:
                 break
-            cand = _column_creases(img, s, iod, mid_xy, j)
+            cand = [c for c in _column_creases(img, s, iod, mid_xy, j) if c[3]]
             if cand:
                 halves.append(_pick_crease(cand, None))
                 break
-    if len(halves) < 2:
-        return None
-    joined = _join_halves(halves[0], halves[1], jm)
-    if joined is not None and info is not None:
-        info["joined"] = True
-        info["step"] = False
-    return joined
+    joined = None
+    for half in halves:  # one that goes on past the midline (bridged) is the whole line
+        if half[0][0] <= jm <= half[0][-1]:
+            joined = half
+            break
+    if joined is None and len(halves) == 2:
+        joined = _join_halves(halves[0], halves[1], jm)
+    if joined is not None:
+        if info is not None:
+            info["joined"] = True
+            info["step"] = False
+        return joined
+    return _pick_crease(lines, info) if lines else None
 
 
 #: Where no crease crosses the midline, a crease within this distance (IOD) of it on each side is
@@ -288,12 +296,11 @@ def _pick_crease(lines: list, info: dict | None):
 def _join_halves(left: tuple, right: tuple, jm: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """One lip line from a crease left of column ``jm`` and one right of it (as
     :func:`follow_crease` gives them), the rows across the gap between them interpolated; None when
-    they overlap, do not reach the gap's sides, or meet at different heights."""
+    either reaches the midline (the caller takes such a half whole) or they meet at different
+    heights."""
     (lc, lr, le), (rc, rr, re_) = left, right
     if lc[-1] >= jm or rc[0] <= jm:
-        # A half that goes on past the midline (bridged) is the whole line.
-        whole = left if lc[-1] >= jm else right
-        return whole if whole[0][0] <= jm <= whole[0][-1] else None
+        return None
     if abs(lr[-1] - rr[0]) * PIXEL_IOD > JOIN_ROWS_IOD:
         return None
     gap = np.arange(lc[-1] + 1, rc[0])
