@@ -11,12 +11,12 @@ HALF_MOUTH = 0.2  # the synthetic crease runs over |x| < HALF_MOUTH (its corners
 
 
 def _slit_mesh(open_slit: bool = False, weak: tuple[float, float] | None = None,
-               flat: tuple[float, float] | None = None, nose_step: float | None = None):
+               flat: tuple[float, float] | None = None, step_y: float | None = None):
     """A height field: a lip bump crossed at y = 0 by a crease over |x| < HALF_MOUTH, which ends
     sharply there. Rows are dense near the crease (it is ~1 % IOD wide). ``weak`` (x0, x1): there the
     crease is only 0.75 of the lip line's depth threshold deep (a coarse mesh's lip line between its
     vertices). ``flat`` (x0, x1): there no crease at all (lips pressed flat together).
-    ``nose_step`` (y): the surface above it 0.03 IOD nearer (a nose's base: a step, no crease)."""
+    ``step_y`` (y): the surface above it 0.08 IOD nearer (a short chin's edge: a step, no crease)."""
     xs = np.arange(-0.4, 0.4001, 0.004)
     ys = np.unique(np.r_[np.linspace(-0.3, 0.3, 41), np.linspace(-0.03, 0.03, 41)])
     x, y = np.meshgrid(xs, ys)
@@ -28,8 +28,8 @@ def _slit_mesh(open_slit: bool = False, weak: tuple[float, float] | None = None,
     if flat is not None:
         depth = np.where((x > flat[0]) & (x < flat[1]), 0.0, depth)
     z = z - depth * fade * np.exp(-(y / 0.005) ** 2)
-    if nose_step is not None:
-        z = z + 0.03 / (1.0 + np.exp(-(y - nose_step) / 0.003))
+    if step_y is not None:
+        z = z + 0.08 / (1.0 + np.exp(-(y - step_y) / 0.003))
     v = np.c_[x.ravel(), y.ravel(), z.ravel()]
     n, m = len(ys), len(xs)
     idx = np.arange(n * m).reshape(n, m)
@@ -157,13 +157,13 @@ def test_lip_line_goes_on_through_a_weak_stretch():
         assert abs(p[0] - sgn * HALF_MOUTH) < 0.01 * IOD and abs(p[1]) < 0.01 * IOD, (name, p)
 
 
-@pytest.mark.parametrize("nose_step", [None, 0.12])
-def test_lip_line_with_a_flat_middle_is_joined_from_its_halves(monkeypatch, nose_step):
+@pytest.mark.parametrize("step_y", [None, -0.12])
+def test_lip_line_with_a_flat_middle_is_joined_from_its_halves(monkeypatch, step_y):
     """No crease at the midline (the lips pressed flat for 0.1 IOD there, as a smoothing
     subdivision leaves a closed slit): the halves on either side are traced and joined, so both
-    corners are found, also where a step (a nose's base) does cross the midline; without the search
-    beside the midline there is no lip line at all, or the step is taken for it."""
-    v, f = _slit_mesh(flat=(-0.05, 0.05), nose_step=nose_step)
+    corners are found, also where a step (a short chin's edge) does cross the midline; without the
+    search beside the midline there is no lip line at all, or the step is taken for it."""
+    v, f = _slit_mesh(flat=(-0.05, 0.05), step_y=step_y)
     fp = _fps_near(v, f, np.random.default_rng(3))
     info = {}
     new, found = F.lock_features(v, f, fp, IOD, info=info)
@@ -176,10 +176,10 @@ def test_lip_line_with_a_flat_middle_is_joined_from_its_halves(monkeypatch, nose
     monkeypatch.setattr(F, "MIDLINE_GAP_IOD", 0.0)
     info = {}
     F.lock_features(v, f, fp, IOD, info=info)
-    if nose_step is None:
+    if step_y is None:
         assert "lip_line" not in info
     else:
-        assert np.abs(info["lip_line"][:, 1] - nose_step).max() < 0.02  # the step
+        assert np.abs(info["lip_line"][:, 1] - step_y).max() < 0.02  # the step
 
 
 def test_mouth_missed_by_two_lip_heights_next_to_the_mesh_border():
