@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from rigging.kdtree import KDTree
 
+from rigging.kdtree import KDTree
 from rigging.depth import rasterize_depth
 from rigging.geometry import SurfaceLocator
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import fft, ndimage
-from rigging.kdtree import KDTree
 
+from rigging.kdtree import KDTree
 from rigging.depth import DepthFn, DepthImage, render_depth
 from rigging.rbf import Similarity, fit_similarity
 

@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
-from rigging.kdtree import KDTree
 
 from rigging import descriptors
+from rigging.kdtree import KDTree
 from rigging.depth import DepthImage
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep, apply_descriptor
 from rigging.rbf import Warp, fit_robust_warp

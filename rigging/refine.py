@@ -18,8 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from rigging.kdtree import KDTree
 
+from rigging.kdtree import KDTree
 from rigging.geometry import SurfaceLocator, unique_edges, vertex_normals
 from rigging.rbf import RBFWarp
 
