@@ -21,12 +21,15 @@ class KDTree:
     """``KDTree(points).query(x, k=1, distance_upper_bound=inf)`` -> (distances, indices), as
     scipy's ``cKDTree.query``: shapes (m,) for k = 1 and (m, k) otherwise, float64 distances,
     int64 indices; a missing neighbour (fewer than k points, or none within the bound) has
-    distance inf and index ``n``."""
+    distance inf and index ``n``; data or query points that are not finite raise ValueError, as
+    scipy's do."""
 
     def __init__(self, points: np.ndarray, *, leafsize: int = 16) -> None:
         self.data = np.ascontiguousarray(points, dtype=np.float64)
         if self.data.ndim != 2:
             raise ValueError(f"KDTree: points must be (n, d), got shape {self.data.shape}")
+        if not np.isfinite(self.data).all():
+            raise ValueError("KDTree: data must be finite, check for nan or inf values")
         self.n = len(self.data)
         if _PyKDTree is not None and self.n:
             self._tree = _PyKDTree(self.data, leafsize=leafsize)
@@ -42,6 +45,8 @@ class KDTree:
         q = np.ascontiguousarray(x, dtype=np.float64)
         shape = q.shape[:-1]
         q = q.reshape(-1, self.data.shape[1])
+        if not np.isfinite(q).all():  # scipy refuses them; pykdtree would answer index 2**32 - 1
+            raise ValueError("KDTree: query points must be finite, check for nan or inf values")
         if not self._py:
             d, i = self._tree.query(q, k=k, distance_upper_bound=distance_upper_bound)
             i = np.asarray(i, dtype=np.int64)

@@ -46,3 +46,11 @@ def test_shapes_of_single_and_empty_queries(backend):
     assert d.shape == (0, 2) and i.shape == (0, 2)
     with pytest.raises(ValueError, match="points must be"):
         kd.KDTree(np.zeros(3))
+
+
+def test_not_finite_points_are_refused_as_scipy_refuses_them(backend):
+    pts = np.random.default_rng(0).random((50, 3))
+    with pytest.raises(ValueError, match="finite"):
+        kd.KDTree(pts).query(np.array([[np.nan, 0.5, 0.5]]))
+    with pytest.raises(ValueError, match="finite"):
+        kd.KDTree(np.vstack([pts, [[np.inf, 0, 0]]]))
