@@ -183,9 +183,10 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Find the lip line: every crease crossing the midline within :data:`CREASE_BAND_IOD` of
     ``mid_xy`` is followed sideways (:func:`follow_crease`) and the widest wins (:data:`CREASE_TIE`).
-    Where no crease crosses the midline (lips pressed flat together there), the nearest crease on
-    each side within :data:`MIDLINE_GAP_IOD` is traced and the two halves are joined
-    (:func:`_join_halves`).
+    Where no crease crosses the midline (lips pressed flat together there, or a crease too shallow
+    at that one column), the nearest crease on each side within :data:`MIDLINE_GAP_IOD` is traced:
+    one that goes on past the midline is the lip line, else the two halves are joined
+    (:func:`_join_halves`); a crease found so beats a step crossing the midline.
 
     Returns
     -------
@@ -217,7 +218,7 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
             j = jm + step * o
             if not 0 <= j < w:
                 break
-            cand = [c for c in _column_creases(img, s, iod, mid_xy, j) if c[3]]
+            cand = _column_creases(img, s, iod, mid_xy, j, creases_only=True)
             if cand:
                 halves.append(_pick_crease(cand, None))
                 break
@@ -245,10 +246,12 @@ MIDLINE_GAP_IOD = 0.1
 JOIN_ROWS_IOD = 0.03
 
 
-def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, jm: int) -> list:
+def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, jm: int, *,
+                    creases_only: bool = False) -> list:
     """The creases crossing column ``jm`` within :data:`CREASE_BAND_IOD` of ``mid_xy``'s height,
     each followed sideways: (width, rows from the mid height, line, is a crease (not a step), row,
-    depth below its sides over the threshold)."""
+    depth below its sides over the threshold). ``creases_only``: steps are left out (and not
+    followed)."""
     h, w = s.shape
     thr = CREASE_DEPTH_IOD * iod
     im = (img.y0 - mid_xy[1]) / img.pixel
@@ -270,14 +273,17 @@ def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarr
     lines = []
     for a, b in zip(starts, stops):
         i0 = lo + a + int(np.argmax(col[a:b]))
-        line = follow_crease(s, i0, jm, thr)
         ra, rb = lo + a, lo + b - 1  # the crease's rows, and any hole they touch (an open slit)
         while ra > 0 and hole[ra - 1]:
             ra -= 1
         while rb < h - 1 and hole[rb + 1]:
             rb += 1
         sides = min(d[max(ra - k, 0)], d[min(rb + k, h - 1)]) - d[ra:rb + 1].min()
-        lines.append((line[2][1] - line[2][0], abs(i0 - im), line, sides > STEP_SIDE_SHARE * thr, i0, sides / thr))
+        crease = sides > STEP_SIDE_SHARE * thr
+        if creases_only and not crease:
+            continue
+        line = follow_crease(s, i0, jm, thr)
+        lines.append((line[2][1] - line[2][0], abs(i0 - im), line, crease, i0, sides / thr))
     return lines
 
 
