@@ -97,7 +97,6 @@ def rasterize_depth(
     return depth.reshape(h, w), tri_id.reshape(h, w)
 
 
-
 def depth_patch(vertices: np.ndarray, faces: np.ndarray, centre, half_width: float, half_height: float,
                 pixel: float) -> np.ndarray:
     """Frontal depth image (H, W) of the box ``centre`` (x, y) +- (``half_width``, ``half_height``),
@@ -114,6 +113,7 @@ def depth_patch(vertices: np.ndarray, faces: np.ndarray, centre, half_width: flo
     inb = (np.abs(v[:, 0] - cx) < half_width * 1.3) & (np.abs(v[:, 1] - cy) < half_height * 1.3)
     depth, _ = rasterize_depth(v, f[inb[f].any(1)], bounds, (h, w))
     return depth
+
 
 #: Row spans of :func:`_raster_chunk` are widened by this many pixels on each side; a triangle uses
 #: them only when its shape keeps every pixel the inside test accepts well within that margin.
