@@ -214,14 +214,17 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     reach = int(round(MIDLINE_GAP_IOD / PIXEL_IOD))
     halves = []
     for step in (-1, 1):
+        # Every crease met within reach, each traced once; the lip line is the widest (a crease
+        # nearer the midline may be the nose's base: seed14023/decimated_2k/cm_rotated, whose lip
+        # crease was just too shallow for 4 columns each side of the midline).
+        found: list = []
         for o in range(1, reach + 1):
             j = jm + step * o
             if not 0 <= j < w:
                 break
-            cand = _column_creases(img, s, iod, mid_xy, j, creases_only=True)
-            if cand:
-                halves.append(_pick_crease(cand, None))
-                break
+            found += _column_creases(img, s, iod, mid_xy, j, creases_only=True, traced=found)
+        if found:
+            halves.append(_pick_crease(found, None))
     joined = None
     for half in halves:  # one that goes on past the midline (bridged) is the whole line
         if half[0][0] <= jm <= half[0][-1]:
@@ -247,11 +250,12 @@ JOIN_ROWS_IOD = 0.03
 
 
 def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, jm: int, *,
-                    creases_only: bool = False) -> list:
+                    creases_only: bool = False, traced: list = ()) -> list:
     """The creases crossing column ``jm`` within :data:`CREASE_BAND_IOD` of ``mid_xy``'s height,
     each followed sideways: (width, rows from the mid height, line, is a crease (not a step), row,
     depth below its sides over the threshold). ``creases_only``: steps are left out (and not
-    followed)."""
+    followed). ``traced``: creases found before (as this returns them); one passing within a
+    pixel of a candidate's row at ``jm`` is that candidate, which is left out."""
     h, w = s.shape
     thr = CREASE_DEPTH_IOD * iod
     im = (img.y0 - mid_xy[1]) / img.pixel
@@ -281,6 +285,8 @@ def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarr
         sides = min(d[max(ra - k, 0)], d[min(rb + k, h - 1)]) - d[ra:rb + 1].min()
         crease = sides > STEP_SIDE_SHARE * thr
         if creases_only and not crease:
+            continue
+        if any(c[2][0][0] <= jm <= c[2][0][-1] and abs(c[2][1][jm - c[2][0][0]] - i0) <= 1 for c in traced):
             continue
         line = follow_crease(s, i0, jm, thr)
         lines.append((line[2][1] - line[2][0], abs(i0 - im), line, crease, i0, sides / thr))

@@ -133,10 +133,19 @@ def nonrigid_icp(ref_pts: np.ndarray, ref_normals: np.ndarray, tar_pts: np.ndarr
 #: Stiffness multiplies the edge term relative to the data term (both per vertex).
 NICP_SCHEDULE = ((100.0, 0.0, 3), (30.0, 0.0, 3), (10.0, 0.0, 3), (3.0, 0.0, 3), (1.0, 0.0, 3))
 
-#: The last iteration of :func:`mesh_nicp` pairs with exact closest points on the target triangles
-#: (True) or, like the others, with the nearest vertex's tangent plane (False: faster; an
-#: experiment, see the measurement before changing it).
-NICP_EXACT_LAST = True
+#: The last iteration of :func:`mesh_nicp` pairs with exact closest points on the target's triangles
+#: where the target is coarse (median edge longer than this share of the IOD: a 2k-triangle face's
+#: are about 0.1, a 12k one's 0.05), else with the nearest vertex's tangent plane like the others:
+#: that plane is the surface to within a small share of an edge, and the exact round cost ~15 ms
+#: of a 12k rig (twice where the rig re-anchors). Measured planes everywhere against exact
+#: everywhere on 220 fresh targets (seeds 14000-14019 x the bench's 6 variants; 14020-14039 x
+#: decimated in cm rotated, re-tessellated in mm moved, subdivided, face crop in mm moved,
+#: shoulders in cm rotated): FP median 2.07 -> 2.08 % and 2.28 -> 2.29 %, p90 2.92 -> 2.94 % and
+#: 3.61 -> 3.51 %, weight error 0.0541 -> 0.0544 and 0.0501 -> 0.0503, deformation ratio the same
+#: (1.296, 1.278), lip bleed 80 -> 78 and 129 -> 126; but on the coarse decimated faces the eye
+#: closure's ratio varied more (mean 1.90 -> 1.96 on 20; one fixture face 1.59 -> 2.23), so they
+#: keep the exact round. 12k rigs of seeds 1000-1003: 0.518 -> 0.473 s (median, interleaved).
+NICP_EXACT_EDGE_IOD = 0.08
 
 #: The fast pairing takes, among the target's 8 vertices nearest a reference vertex, the one whose
 #: normal agrees best: a normal mismatch ``1 - cos`` costs as much as this (IOD) times it of
@@ -288,6 +297,14 @@ def _mesh_operators(faces: np.ndarray, n: int, bending: bool):
     return reg, vf
 
 
+def _median_edge(v: np.ndarray, f: np.ndarray) -> float:
+    """Median edge length of the mesh ``(v, f)`` (over at most ~2000 of its triangles)."""
+    if len(f) == 0:
+        return 0.0
+    sub = f[:: max(1, len(f) // 2000)]
+    return float(np.median(np.linalg.norm(v[sub] - v[np.roll(sub, 1, axis=1)], axis=2)))
+
+
 def _coldot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``(u * v).sum(0)`` of (n, k) arrays. For k >= 2 numpy sums those columns row after row, and
     ``einsum('ij,ij->j')`` gives the same sums bit for bit in a third of the time; a single
@@ -390,7 +407,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     ``start`` (optional, (n, 3)): where the vertices start (default ``x0``); the stiffness still
     measures the deformation from ``x0``, so a schedule can be split over two calls, the second
     starting where the first ended (with new anchors; the first with ``exact_last=False``, as the
-    exact pairing of :data:`NICP_EXACT_LAST` is for the last round).
+    exact pairing of :data:`NICP_EXACT_EDGE_IOD` is for the last round).
 
     Returns (deformed vertices (n, 3), median closest distance / iod).
     """
@@ -400,6 +417,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     reg, vf = _mesh_operators(ref_f, n, bending)
     reg_x0 = reg @ x0
     bnd_t = _boundary(tar_locator.faces, len(tar_locator.vertices))[0]
+    exact_last = exact_last and _median_edge(tar_locator.vertices, tar_locator.faces) > NICP_EXACT_EDGE_IOD * iod
     planes = _VertexPlanes(tar_locator, tar_vertex_normals) if fast else None
     # landmarks as barycentric rows on the reference mesh
     if len(anchors_src) and any(s[1] > 0 for s in schedule):
@@ -427,7 +445,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         fn = np.cross(x[ref_f[:, 1]] - x[ref_f[:, 0]], x[ref_f[:, 2]] - x[ref_f[:, 0]])
         nx = vf @ fn
         nx /= np.linalg.norm(nx, axis=1, keepdims=True) + 1e-30
-        if planes is not None and (it < len(steps) - 1 or not (NICP_EXACT_LAST and exact_last)):
+        if planes is not None and (it < len(steps) - 1 or not exact_last):
             cl, tn, d, on_b, dv = planes.query(x, nx, NICP_COMPAT_MU_IOD * iod)
             cos = (tn * nx).sum(1)
             w = ((dv < lim) & (cos > MIN_NORMAL_COS) & ~on_b).astype(np.float64)
@@ -458,7 +476,8 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
             a = a + lw * btb
             b = b + lw * bta
         x = _pcg(a.tocsr(), b, x, tol=1e-5)
-    # residual: the last round's exact closest distances (before its small final step)
+    # residual: the last round's pair distances (before its small final step; to the target's
+    # vertices' tangent planes where its last round was not exact)
     return x, float(np.median(d[w > 0]) / iod) if (w > 0).any() else float("inf")
 
 

@@ -11,14 +11,19 @@ HALF_MOUTH = 0.2  # the synthetic crease runs over |x| < HALF_MOUTH (its corners
 
 
 def _slit_mesh(open_slit: bool = False, weak: tuple[float, float] | None = None,
-               flat: tuple[float, float] | None = None, step_y: float | None = None):
+               flat: tuple[float, float] | None = None, step_y: float | None = None,
+               short: tuple[float, float, float] | None = None):
     """A height field: a lip bump crossed at y = 0 by a crease over |x| < HALF_MOUTH, which ends
     sharply there. Rows are dense near the crease (it is ~1 % IOD wide). ``weak`` (x0, x1): there the
     crease is only 0.75 of the lip line's depth threshold deep (a coarse mesh's lip line between its
     vertices). ``flat`` (x0, x1): there no crease at all (lips pressed flat together).
-    ``step_y`` (y): the surface above it 0.08 IOD nearer (a short chin's edge: a step, no crease)."""
+    ``step_y`` (y): the surface above it 0.08 IOD nearer (a short chin's edge: a step, no crease).
+    ``short`` (y, x0, x1): a second crease at height y over x0 < |x| < x1 (the nose's base)."""
     xs = np.arange(-0.4, 0.4001, 0.004)
-    ys = np.unique(np.r_[np.linspace(-0.3, 0.3, 41), np.linspace(-0.03, 0.03, 41)])
+    rows = [np.linspace(-0.3, 0.3, 41), np.linspace(-0.03, 0.03, 41)]
+    if short is not None:
+        rows.append(np.linspace(short[0] - 0.03, short[0] + 0.03, 41))
+    ys = np.unique(np.concatenate(rows))
     x, y = np.meshgrid(xs, ys)
     z = 0.1 * np.exp(-(x ** 2 + y ** 2) / 0.3 ** 2)
     fade = np.clip((HALF_MOUTH - np.abs(x)) / 0.004 + 0.5, 0.0, 1.0)
@@ -28,6 +33,9 @@ def _slit_mesh(open_slit: bool = False, weak: tuple[float, float] | None = None,
     if flat is not None:
         depth = np.where((x > flat[0]) & (x < flat[1]), 0.0, depth)
     z = z - depth * fade * np.exp(-(y / 0.005) ** 2)
+    if short is not None:
+        sy, x0, x1 = short
+        z = z - 0.03 * ((np.abs(x) > x0) & (np.abs(x) < x1)) * np.exp(-((y - sy) / 0.005) ** 2)
     if step_y is not None:
         z = z + 0.08 / (1.0 + np.exp(-(y - step_y) / 0.003))
     v = np.c_[x.ravel(), y.ravel(), z.ravel()]
@@ -180,6 +188,36 @@ def test_lip_line_with_a_flat_middle_is_joined_from_its_halves(monkeypatch, step
         assert "lip_line" not in info
     else:
         assert np.abs(info["lip_line"][:, 1] - step_y).max() < 0.02  # the step
+
+
+def test_lip_line_beside_the_midline_is_the_widest_crease_there():
+    """No crease at the midline, and nearer it than the lip crease's halves (0.04 IOD each side)
+    a short crease (the nose's base, 0.1 IOD above the lips, 0.02 to 0.1 IOD each side): the
+    lip line is still the wide crease, so both corners are found (seed14023/decimated_2k: the nose's
+    base was taken, the whole mouth moved 0.2 IOD up, FP error 7.1 %). Taking the first crease met
+    beside the midline joins the short crease's halves instead."""
+    v, f = _slit_mesh(flat=(-0.04, 0.04), short=(0.1, 0.02, 0.1))
+    fp = _fps_near(v, f, np.random.default_rng(3))
+    info = {}
+    new, found = F.lock_features(v, f, fp, IOD, info=info)
+    line = info["lip_line"]
+    assert line[0, 0] < -0.19 and line[-1, 0] > 0.19 and np.abs(line[:, 1]).max() < 0.01
+    assert found["mouth_corner_l"] and found["mouth_corner_r"]
+    for name, sgn in (("mouth_corner_l", 1.0), ("mouth_corner_r", -1.0)):
+        p = new[fp_index(name)]
+        assert abs(p[0] - sgn * HALF_MOUTH) < 0.01 * IOD and abs(p[1]) < 0.01 * IOD, (name, p)
+    # The rule this replaced: the first column beside the midline with a crease, its widest.
+    orig = F._column_creases
+
+    def first_only(img, s, iod, mid_xy, j, *, creases_only=False, traced=()):
+        return [] if traced else orig(img, s, iod, mid_xy, j, creases_only=creases_only)
+
+    import unittest.mock
+
+    with unittest.mock.patch.object(F, "_column_creases", first_only):
+        info = {}
+        F.lock_features(v, f, fp, IOD, info=info)
+    assert np.abs(info["lip_line"][:, 1] - 0.1).max() < 0.02  # the nose's base
 
 
 def test_mouth_missed_by_two_lip_heights_next_to_the_mesh_border():
