@@ -13,7 +13,7 @@ import numpy as np
 
 from rigging.kdtree import KDTree
 from rigging.depth import rasterize_depth
-from rigging.geometry import SurfaceLocator
+from rigging.geometry import SurfaceLocator, cross3
 
 #: Crop radius: target vertices farther than this from every landmark (fraction of the IOD) leave
 #: the face and follow ``head`` (the paper: "the distance between the two eyes is a good value").
@@ -120,7 +120,7 @@ class SphericalProjector:
             t = tri[hit]
             a, b, c = self.v[self.f[t, 0]], self.v[self.f[t, 1]], self.v[self.f[t, 2]]
             d = q[hit]
-            n = np.cross(b - a, c - a)
+            n = cross3(b - a, c - a)
             den = (n * d).sum(1)
             s = np.divide(((a - self.c) * n).sum(1), den, out=np.full(len(d), np.nan), where=np.abs(den) > 1e-30)
             x = self.c + s[:, None] * d

@@ -182,11 +182,10 @@ def crease_strength(img: MouthImage, iod: float) -> np.ndarray:
 def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dict | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Find the lip line: every crease crossing the midline within :data:`CREASE_BAND_IOD` of
-    ``mid_xy`` is followed sideways (:func:`follow_crease`) and the widest wins (:data:`CREASE_TIE`).
-    Where no crease crosses the midline (lips pressed flat together there, or a crease too shallow
-    at that one column), the nearest crease on each side within :data:`MIDLINE_GAP_IOD` is traced:
-    one that goes on past the midline is the lip line, else the two halves are joined
-    (:func:`_join_halves`); a crease found so beats a step crossing the midline.
+    ``mid_xy`` is followed sideways (:func:`follow_crease`), and so is the widest crease on each
+    side of it within :data:`MIDLINE_GAP_IOD` (lips pressed flat together at the midline, or a
+    crease too shallow there: :func:`_beside_midline` joins such halves); the widest of these wins
+    (:data:`CREASE_TIE`), and any crease beats a step crossing the midline.
 
     Returns
     -------
@@ -206,38 +205,44 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     lines = _column_creases(img, s, iod, mid_xy, jm)
     if info is not None:
         info["candidates"] = [(img.xy(c[4], jm)[1], c[0] * PIXEL_IOD, c[5]) for c in lines]
-    if any(c[3] for c in lines):
-        return _pick_crease(lines, info)
-    # No crease crosses the midline (lips pressed flat together there, or a stretch too shallow
-    # at that column): the nearest column with one on each side, within MIDLINE_GAP_IOD; a crease
-    # found so beats a step at the midline, as it does among the midline's own candidates.
+    creases = [c for c in lines if c[3]]
+    beside = _beside_midline(img, s, iod, mid_xy, jm, creases)
+    if beside is not None:
+        cols, rows, ends = beside
+        row = rows[jm - cols[0]]
+        creases.append((ends[1] - ends[0], abs(row - (img.y0 - mid_xy[1]) / img.pixel), beside, True, row, np.nan))
+    if creases:
+        line = _pick_crease(creases, info)
+        if info is not None and line is beside:
+            info["joined"] = True
+        return line
+    return _pick_crease(lines, info) if lines else None
+
+
+def _beside_midline(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, jm: int, traced: list
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The lip line from the creases beside the midline column ``jm`` (within
+    :data:`MIDLINE_GAP_IOD`, other than the ``traced`` ones that cross it): on each side the widest
+    (a crease nearer the midline may be the nose's base: seed14023/decimated_2k/cm_rotated, whose
+    lip crease was just too shallow for 4 columns each side of the midline); one that goes on past
+    the midline (bridged) is the whole line, else the two are joined (:func:`_join_halves`);
+    None when there is neither."""
+    h, w = s.shape
     reach = int(round(MIDLINE_GAP_IOD / PIXEL_IOD))
     halves = []
     for step in (-1, 1):
-        # Every crease met within reach, each traced once; the lip line is the widest (a crease
-        # nearer the midline may be the nose's base: seed14023/decimated_2k/cm_rotated, whose lip
-        # crease was just too shallow for 4 columns each side of the midline).
         found: list = []
         for o in range(1, reach + 1):
             j = jm + step * o
             if not 0 <= j < w:
                 break
-            found += _column_creases(img, s, iod, mid_xy, j, creases_only=True, traced=found)
+            found += _column_creases(img, s, iod, mid_xy, j, creases_only=True, traced=traced + found)
         if found:
             halves.append(_pick_crease(found, None))
-    joined = None
-    for half in halves:  # one that goes on past the midline (bridged) is the whole line
+    for half in halves:
         if half[0][0] <= jm <= half[0][-1]:
-            joined = half
-            break
-    if joined is None and len(halves) == 2:
-        joined = _join_halves(halves[0], halves[1], jm)
-    if joined is not None:
-        if info is not None:
-            info["joined"] = True
-            info["step"] = False
-        return joined
-    return _pick_crease(lines, info) if lines else None
+            return half
+    return _join_halves(halves[0], halves[1], jm) if len(halves) == 2 else None
 
 
 #: Where no crease crosses the midline, a crease within this distance (IOD) of it on each side is

@@ -177,11 +177,28 @@ class SurfaceLocator:
         return closest, tri, bary, dist
 
 
+def cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``np.cross(u, v)`` of (m, 3) arrays, row by row: the same products and differences (so the
+    same bits) in a third of the time (numpy's handles any shape)."""
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
+    v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
+    np.multiply(u1, v2, out=out[..., 0])
+    out[..., 0] -= u2 * v1
+    np.multiply(u2, v0, out=out[..., 1])
+    out[..., 1] -= u0 * v2
+    np.multiply(u0, v1, out=out[..., 2])
+    out[..., 2] -= u1 * v0
+    return out
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(n, 3) area-weighted unit vertex normals (zero for unused vertices)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = cross3(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     idx = f.T.ravel()  # corner 0 of every face, then corner 1, then corner 2 (np.add.at's order)
     n = np.column_stack([np.bincount(idx, weights=np.tile(fn[:, k], 3), minlength=len(v)) for k in range(3)])
     ln = np.linalg.norm(n, axis=1, keepdims=True)
@@ -191,7 +208,7 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(m, 3) unit normals of the triangles (right-handed winding; zero area gives zero)."""
     v = vertices
-    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    fn = cross3(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
     fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-30
     return fn
 
@@ -203,7 +220,7 @@ def used_vertices(faces: np.ndarray, n_vertices: int) -> np.ndarray:
 
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     v = vertices
-    return 0.5 * np.linalg.norm(np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]), axis=1)
+    return 0.5 * np.linalg.norm(cross3(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]), axis=1)
 
 
 def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, *, seed: int = 0

@@ -22,6 +22,7 @@ import numpy as np
 
 from rigging.errors import MeshError
 from rigging.fileio import atomic_write_bytes
+from rigging.geometry import cross3
 
 #: Extensions :func:`load_mesh` reads, and the trimesh file type of each.
 LOAD_FORMATS: dict[str, str] = {
@@ -291,7 +292,7 @@ def _drop_bad_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     distinct = (a != b) & (b != c) & (a != c)
     span = vertices[np.bincount(faces.ravel(), minlength=len(vertices)) > 0]
     diag2 = float(np.sum((span.max(axis=0) - span.min(axis=0)) ** 2))
-    cross = np.cross(vertices[b] - vertices[a], vertices[c] - vertices[a])
+    cross = cross3(vertices[b] - vertices[a], vertices[c] - vertices[a])
     area2 = np.sqrt(np.einsum("ij,ij->i", cross, cross))
     keep = distinct & (area2 > DEGENERATE_AREA_FRACTION * diag2)
     faces = faces[keep]

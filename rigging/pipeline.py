@@ -30,7 +30,7 @@ from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.frame import FaceTemplate, align_to_reference, frontal_view_bounds, make_template
-from rigging.geometry import SurfaceLocator, face_areas, face_normals, surface_samples, used_vertices, vertex_normals
+from rigging.geometry import SurfaceLocator, cross3, face_areas, face_normals, surface_samples, used_vertices, vertex_normals
 from rigging.landmarks import find_landmarks
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
 from rigging.refine import MeshWarp, face_submesh, mesh_nicp, smooth_warp
@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 #: Registration depth images: 256 x 256 pixels over the face and a margin; the issue's default is
 #: 512, measured no more accurate here (the refinement works on the surfaces) and 4x slower.
 IMAGE_SIZE = (256, 256)
+PAPER_IMAGE_SIZE = (256, 256)
 
 #: A part whose area is at least this share of the largest part's is skin; smaller ones (eyeballs,
 #: teeth, hair cards, scan debris) move rigidly with one joint.
@@ -225,11 +226,11 @@ def _winds_inward(v: np.ndarray, f: np.ndarray) -> bool:
     if len(f) == 0:
         return False
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    area = 0.5 * np.linalg.norm(cross3(b - a, c - a), axis=1)
     if area.sum() <= 0:
         return False
     o = ((a + b + c) / 3 * area[:, None]).sum(0) / area.sum()
-    return float(np.einsum("ij,ij->i", a - o, np.cross(b - o, c - o)).sum()) < 0
+    return float(np.einsum("ij,ij->i", a - o, cross3(b - o, c - o)).sum()) < 0
 
 
 def _anchor_shares(n_fp: int, n_eye: int, eye_ratio: float) -> np.ndarray:
@@ -265,7 +266,7 @@ class _InverseWarp:
 
 def rig(target, reference: Rig | None = None, *, method: str = "full",
         progress: Callable[[str, float], None] | None = None, cancel: Callable[[], bool] | None = None,
-        depth_fn: DepthFn | None = None, debug_dir=None, image_size: tuple[int, int] = IMAGE_SIZE,
+        depth_fn: DepthFn | None = None, debug_dir=None, image_size: tuple[int, int] | None = None,
         sequence: Sequence[DescriptorStep] = DEFAULT_SEQUENCE, projection: str | None = None) -> RigResult:
     """Rig ``target`` by transfer from ``reference`` (default: the built-in rig).
 
@@ -315,6 +316,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     v_in, f_in, src_name = _validate(target)
     # The built-in reference is registered as MakeHuman's default human (same FPs and weights).
     ref = registration_rig(reference or _shared_default_reference())
+    if image_size is None:
+        image_size = PAPER_IMAGE_SIZE if paper else IMAGE_SIZE
     rc = _ref_cache(ref, depth_fn, image_size)
     iod = rc.iod
     if progress is not None:
@@ -375,7 +378,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             anchors_s, anchors_t = anchors_s[inl3], anchors_t[inl3]
         # Target face samples for the refinement: skin near the landmark-warped reference face.
         rp = ref.vertices[rc.icp_vertices]
-        rn = rc.normals[rc.icp_vertices]
         approx = w3(rp) if w3 is not None else rp
         tn_v = vertex_normals(v, fs)
         fnorm = face_normals(v, fs)  # tloc indexes fs: normals per triangle of fs

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rigging.kdtree import KDTree
-from rigging.geometry import SurfaceLocator, unique_edges, vertex_normals
+from rigging.geometry import SurfaceLocator, cross3, unique_edges, vertex_normals
 from rigging.rbf import RBFWarp
 
 #: Kernel widths (fraction of the IOD) of the successive rounds: coarse shape first, then detail.
@@ -207,7 +207,7 @@ def _boundary_triangles(faces: np.ndarray) -> np.ndarray:
 
 
 def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = cross3(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     # Corner 0 of every face, then corner 1, then corner 2: the sums np.add.at per corner gives.
     idx = np.asarray(f).T.ravel()
     n = np.column_stack([np.bincount(idx, weights=np.tile(fn[:, k], 3), minlength=len(v)) for k in range(3)])
@@ -305,42 +305,52 @@ def _median_edge(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.median(np.linalg.norm(v[sub] - v[np.roll(sub, 1, axis=1)], axis=2)))
 
 
-def _coldot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``(u * v).sum(0)`` of (n, k) arrays. For k >= 2 numpy sums those columns row after row, and
-    ``einsum('ij,ij->j')`` gives the same sums bit for bit in a third of the time; a single
-    column is summed pairwise, which einsum does not reproduce."""
-    if u.ndim == 2 and u.shape[1] >= 2:
-        return np.einsum("ij,ij->j", u, v)
-    return (u * v).sum(0)
-
-
 def _pcg(a, b: np.ndarray, x: np.ndarray, *, tol: float = 1e-7, maxiter: int = 300) -> np.ndarray:
     """Jacobi-preconditioned conjugate gradients on the columns of ``b`` (n, k) at once, from ``x``
-    (column dot products by :func:`_coldot`; updates in place in preallocated buffers)."""
-    dinv = (1.0 / a.diagonal())[:, None]
-    x = np.array(x, dtype=np.float64, copy=True)
-    r = b - a @ x
+    (updates in place in preallocated buffers).
+
+    The columns are held as rows ((k, n), contiguous): a column's dot product is then a running
+    sum along one row (``np.cumsum``), which adds the products in the order ``(u * v).sum(0)``
+    adds an (n, k) array's, so the answers are the same bit for bit, in a quarter of the time of
+    ``einsum`` over columns; the product by ``a`` is one sparse product per row, each summing in
+    the order the (n, k) product does."""
+    dinv = 1.0 / a.diagonal()
+    k = b.shape[1]
+    bt = np.ascontiguousarray(b.T, dtype=np.float64)
+    xt = np.array(np.asarray(x, dtype=np.float64).T, order="C")
+    tmp = np.empty_like(bt)
+
+    def matvec(u: np.ndarray, out: np.ndarray) -> np.ndarray:
+        for c in range(k):
+            out[c] = a @ u[c]
+        return out
+
+    def rowdot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        np.multiply(u, v, out=tmp)
+        return np.cumsum(tmp, axis=1)[:, -1]
+
+    r = bt - matvec(xt, np.empty_like(bt))
     z = r * dinv
     p = z.copy()
-    rz = _coldot(r, z)
+    ap = np.empty_like(bt)
+    rz = rowdot(r, z)
     stop = tol * tol * max(float((b * b).sum()), 1e-300)
-    tmp = np.empty_like(r)
     for _ in range(maxiter):
         np.multiply(r, r, out=tmp)
         if float(tmp.sum()) <= stop:
             break
-        ap = a @ p
-        alpha = rz / np.maximum(_coldot(p, ap), 1e-300)
+        matvec(p, ap)
+        alpha = (rz / np.maximum(rowdot(p, ap), 1e-300))[:, None]
         np.multiply(p, alpha, out=tmp)
-        x += tmp
+        xt += tmp
         np.multiply(ap, alpha, out=tmp)
         r -= tmp
         np.multiply(r, dinv, out=z)
-        rz_new = _coldot(r, z)
-        p *= rz_new / np.maximum(rz, 1e-300)
+        rz_new = rowdot(r, z)
+        p *= (rz_new / np.maximum(rz, 1e-300))[:, None]
         p += z
         rz = rz_new
-    return x
+    return np.ascontiguousarray(xt.T)
 
 
 class _VertexPlanes:
@@ -442,7 +452,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     fast_a = int(on_diag.sum()) == n and (reg.diagonal() != 0).all()
     diag_pos = np.flatnonzero(on_diag)
     for it, (alpha, beta) in enumerate(steps):
-        fn = np.cross(x[ref_f[:, 1]] - x[ref_f[:, 0]], x[ref_f[:, 2]] - x[ref_f[:, 0]])
+        fn = cross3(x[ref_f[:, 1]] - x[ref_f[:, 0]], x[ref_f[:, 2]] - x[ref_f[:, 0]])
         nx = vf @ fn
         nx /= np.linalg.norm(nx, axis=1, keepdims=True) + 1e-30
         if planes is not None and (it < len(steps) - 1 or not exact_last):
