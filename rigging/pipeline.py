@@ -39,9 +39,17 @@ from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
 
 log = logging.getLogger(__name__)
 
-#: Registration depth images: 256 x 256 pixels over the face and a margin; the issue's default is
-#: 512, measured no more accurate here (the refinement works on the surfaces) and 4x slower.
-IMAGE_SIZE = (256, 256)
+#: Registration depth images of the full method: 192 x 192 pixels over the face and a margin (the
+#: descriptors' radii and separations are fractions of the IOD, so they scale with it). The issue's
+#: default is 512, measured no more accurate (the refinement works on the surfaces) and 4x slower
+#: than 256; 256 -> 192 measured the same on 300 fresh targets (seeds 14000-14019 x the bench's 6
+#: variants; 14040-14069 x decimated, re-tessellated in cm rotated, face mask in mm moved,
+#: shoulders, base in cm rotated, face crop): FP median 2.06 -> 2.08 % and 2.24 -> 2.18 %, p90
+#: 2.94 -> 2.96 % and 3.03 -> 3.04 %, max 3.62 -> 3.42 % and 6.12 -> 6.07 %, weight error 0.0543 ->
+#: 0.0542 and 0.0498 -> 0.0500, deformation ratio 1.296 -> 1.294 and 1.289 -> 1.296, lip bleed
+#: the same (80, 123), in about 0.9 of the time at 12k (the watersheds and the depth image).
+IMAGE_SIZE = (192, 192)
+#: The paper method's (its FPs are the landmark warp's alone): 256 x 256.
 PAPER_IMAGE_SIZE = (256, 256)
 
 #: A part whose area is at least this share of the largest part's is skin; smaller ones (eyeballs,
@@ -284,6 +292,9 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         A depth rasteriser with :func:`rigging.depth.rasterize_depth`'s signature (GPU).
     debug_dir : path, optional
         Writes the figures of :mod:`rigging.debugviz` there.
+    image_size : (H, W), optional
+        The registration depth images' size (default :data:`IMAGE_SIZE`, or
+        :data:`PAPER_IMAGE_SIZE` for ``method='paper'``).
     sequence : list of DescriptorStep
         The descriptor sequence (paper 5.1.2); add a step to add a descriptor.
     projection : {'spherical', 'closest'}, optional
