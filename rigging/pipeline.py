@@ -42,12 +42,15 @@ log = logging.getLogger(__name__)
 #: Registration depth images of the full method: 192 x 192 pixels over the face and a margin (the
 #: descriptors' radii and separations are fractions of the IOD, so they scale with it). The issue's
 #: default is 512, measured no more accurate (the refinement works on the surfaces) and 4x slower
-#: than 256; 256 -> 192 measured the same on 300 fresh targets (seeds 14000-14019 x the bench's 6
+#: than 256; 256 -> 192 measured the same on 400 fresh targets (seeds 14000-14019 x the bench's 6
 #: variants; 14040-14069 x decimated, re-tessellated in cm rotated, face mask in mm moved,
-#: shoulders, base in cm rotated, face crop): FP median 2.06 -> 2.08 % and 2.24 -> 2.18 %, p90
-#: 2.94 -> 2.96 % and 3.03 -> 3.04 %, max 3.62 -> 3.42 % and 6.12 -> 6.07 %, weight error 0.0543 ->
-#: 0.0542 and 0.0498 -> 0.0500, deformation ratio 1.296 -> 1.294 and 1.289 -> 1.296, lip bleed
-#: the same (80, 123), in about 0.9 of the time at 12k (the watersheds and the depth image).
+#: shoulders, base in cm rotated, face crop; 14020-14039 x decimated in cm rotated, re-tessellated
+#: in mm moved, subdivided, face crop in mm moved, shoulders in cm rotated): FP median 2.06 ->
+#: 2.08 %, 2.24 -> 2.18 % and 2.28 -> 2.24 %, p90 2.94 -> 2.96 %, 3.03 -> 3.04 % and 3.36 ->
+#: 3.39 %, max 3.62 -> 3.42 %, 6.12 -> 6.07 % and 4.44 -> 4.27 %, weight error 0.0543 -> 0.0542,
+#: 0.0498 -> 0.0500 and 0.0499 -> 0.0501, deformation ratio 1.296 -> 1.294, 1.289 -> 1.296 and
+#: 1.276 -> 1.275, lip bleed 80, 123 and 92 -> 88, in about 0.9 of the time at 12k (the
+#: watersheds and the depth image).
 IMAGE_SIZE = (192, 192)
 #: The paper method's (its FPs are the landmark warp's alone): 256 x 256.
 PAPER_IMAGE_SIZE = (256, 256)
