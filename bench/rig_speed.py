@@ -1,4 +1,5 @@
-"""Speed of ``easyrig rig`` per stage at about 1k, 12k, 50k and 200k triangles, on one core.
+"""Speed of ``easyrig rig`` per stage at about 1k, 12k, 50k and 200k triangles, on one core
+(``--sizes 2M`` adds the issue's largest, 2M triangles: about 22 s and 2.5 GB).
 
     OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 python -m bench.rig_speed [--repeat 3] [--sizes 1k 12k]
     python -m bench.rig_speed --profile 12k     # cProfile of one rig() call, top functions
@@ -32,13 +33,14 @@ from rigging.mesh import Mesh, load_mesh, save_mesh
 from rigging.pipeline import default_reference, rig
 
 STAGES = ("frame", "depth", "landmarks", "refine", "fps", "dense", "weights", "total")
-SIZES = {"1k": 1000, "12k": 12000, "50k": 50000, "200k": 200000}
+SIZES = {"1k": 1000, "12k": 12000, "50k": 50000, "200k": 200000, "2M": 2000000}
+DEFAULT_SIZES = ("1k", "12k", "50k", "200k")
 
 #: Generated meshes are kept here between runs (building the 200k one takes a while).
 CACHE_DIR = Path(tempfile.gettempdir()) / "easyrig_rig_speed"
 
 
-def speed_meshes(ref, seed: int = 1000, names=tuple(SIZES)) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def speed_meshes(ref, seed: int = 1000, names=DEFAULT_SIZES) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """An evaluation face decimated or subdivided to each size: name -> (vertices, faces)."""
     CACHE_DIR.mkdir(exist_ok=True)
     out = {}
@@ -85,7 +87,7 @@ def io_baseline(v: np.ndarray, f: np.ndarray, repeat: int) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
+    ap.add_argument("--sizes", nargs="+", default=list(DEFAULT_SIZES), choices=list(SIZES))
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--faces", type=int, default=5, help="faces timed at each size for the third table")
     ap.add_argument("--profile", choices=list(SIZES), help="cProfile one rig() call at this size instead")
