@@ -66,6 +66,13 @@ CREASE_REACH_IOD = 0.1
 #: A lip line at least this wide (IOD) is clearly the mouth: the mouth FPs may then move with it by up
 #: to :data:`LINE_MAX_MOVE_IOD` (the warp's whole-mouth error), not just :data:`CORNER_MAX_MOVE_IOD`.
 CONFIDENT_WIDTH_IOD = 0.3
+#: A lip line shorter than this share of the distance between the mouth corners the registration
+#: found is another crease (the nose's base above a lip line too shallow to follow: seeds
+#: 14023/decimated_2k/cm_rotated, 14053/decimated_2k/m, 14083/decimated_2k/cm_moved, 0.58-0.61,
+#: their whole mouth moved 0.15-0.2 IOD up, FP error 6.9-8.1 %), and no lip line is used. On 144
+#: fresh targets (14000-14011 x the bench's 6 variants, 14070-14081 x 6 others) the lip lines found
+#: measured 0.83 to 1.2 (the narrowest mouth: seed14079, 0.39 IOD).
+LINE_MIN_SHARE = 0.72
 LINE_MAX_MOVE_IOD = 0.3
 #: ... and followed sideways, column by column, moving at most this many pixels up or down per column.
 CREASE_STEP_PX = 2
@@ -498,6 +505,9 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     if line is None:
         return fp, found
     cols, rows, ends = line
+    span = abs(fp[fp_index("mouth_corner_l"), 0] - fp[fp_index("mouth_corner_r"), 0])
+    if (ends[1] - ends[0]) * img.pixel < LINE_MIN_SHARE * span:
+        return fp, found  # a shorter crease (the nose's base), not the lip line
     if info is not None:
         xy = np.array([img.xy(r, c) for r, c in zip(rows, cols)])
         # the ends at their sub-pixel columns, on the end rows

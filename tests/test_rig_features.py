@@ -195,7 +195,8 @@ def test_lip_line_beside_the_midline_is_the_widest_crease_there():
     a short crease (the nose's base, 0.1 IOD above the lips, 0.02 to 0.1 IOD each side): the
     lip line is still the wide crease, so both corners are found (seed14023/decimated_2k: the nose's
     base was taken, the whole mouth moved 0.2 IOD up, FP error 7.1 %). Taking the first crease met
-    beside the midline joins the short crease's halves instead."""
+    beside the midline joins the short crease's halves instead, which :data:`LINE_MIN_SHARE` then
+    refuses as much shorter than the mouth."""
     v, f = _slit_mesh(flat=(-0.04, 0.04), short=(0.1, 0.02, 0.1))
     fp = _fps_near(v, f, np.random.default_rng(3))
     info = {}
@@ -216,8 +217,14 @@ def test_lip_line_beside_the_midline_is_the_widest_crease_there():
 
     with unittest.mock.patch.object(F, "_column_creases", first_only):
         info = {}
-        F.lock_features(v, f, fp, IOD, info=info)
-    assert np.abs(info["lip_line"][:, 1] - 0.1).max() < 0.02  # the nose's base
+        with unittest.mock.patch.object(F, "LINE_MIN_SHARE", 0.0):
+            F.lock_features(v, f, fp, IOD, info=info)
+        assert np.abs(info["lip_line"][:, 1] - 0.1).max() < 0.02  # the nose's base
+        # ... which is much shorter than the mouth the FPs span: no lip line, the FPs stay.
+        info = {}
+        new, found = F.lock_features(v, f, fp, IOD, info=info)
+        assert "lip_line" not in info and not any(found[n] for n in F.MOUTH_FPS)
+        np.testing.assert_array_equal(new[[fp_index(n) for n in F.MOUTH_FPS]], fp[[fp_index(n) for n in F.MOUTH_FPS]])
 
 
 def test_mouth_missed_by_two_lip_heights_next_to_the_mesh_border():
