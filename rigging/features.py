@@ -236,6 +236,15 @@ def _beside_midline(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarr
     None when there is neither."""
     h, w = s.shape
     reach = int(round(MIDLINE_GAP_IOD / PIXEL_IOD))
+    # Columns with nothing over the threshold within the band have no crease (skipped), and the
+    # image's floor for holes is the same for every column.
+    im = (img.y0 - mid_xy[1]) / img.pixel
+    band = int(round(CREASE_BAND_IOD / PIXEL_IOD))
+    lo, hi = max(int(im) - band, 0), min(int(im) + band + 1, h)
+    if hi <= lo:
+        return None
+    any_crease = (s[lo:hi] >= CREASE_DEPTH_IOD * iod).any(0)
+    floor = float(np.nanmin(img.depth)) - iod if np.isfinite(img.depth).any() else None
     halves = []
     for step in (-1, 1):
         found: list = []
@@ -243,7 +252,9 @@ def _beside_midline(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarr
             j = jm + step * o
             if not 0 <= j < w:
                 break
-            found += _column_creases(img, s, iod, mid_xy, j, creases_only=True, traced=traced + found)
+            if any_crease[j]:
+                found += _column_creases(img, s, iod, mid_xy, j, creases_only=True, traced=traced + found,
+                                         floor=floor)
         if found:
             halves.append(_pick_crease(found, None))
     for half in halves:
@@ -262,12 +273,13 @@ JOIN_ROWS_IOD = 0.03
 
 
 def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, jm: int, *,
-                    creases_only: bool = False, traced: list = ()) -> list:
+                    creases_only: bool = False, traced: list = (), floor: float | None = None) -> list:
     """The creases crossing column ``jm`` within :data:`CREASE_BAND_IOD` of ``mid_xy``'s height,
     each followed sideways: (width, rows from the mid height, line, is a crease (not a step), row,
     depth below its sides over the threshold). ``creases_only``: steps are left out (and not
     followed). ``traced``: creases found before (as this returns them); one passing within a
-    pixel of a candidate's row at ``jm`` is that candidate, which is left out."""
+    pixel of a candidate's row at ``jm`` is that candidate, which is left out. ``floor``: the
+    image's ``np.nanmin(img.depth) - iod``, if the caller has it."""
     h, w = s.shape
     thr = CREASE_DEPTH_IOD * iod
     im = (img.y0 - mid_xy[1]) / img.pixel
@@ -284,7 +296,11 @@ def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarr
     # chin's lower edge over the neck, the nose's base over the lip) is no crease, though below the
     # mean of its sides. Holes (an open slit) count as deep, as in the strength.
     hole = ~np.isfinite(img.depth[:, jm])
-    d = np.where(hole, np.nanmin(img.depth) - iod if (~hole).any() else 0.0, img.depth[:, jm])  # as the strength's
+    if (~hole).any():
+        fill = np.nanmin(img.depth) - iod if floor is None else floor
+    else:
+        fill = 0.0
+    d = np.where(hole, fill, img.depth[:, jm])  # as the strength's
     k = max(1, int(round(CREASE_OFFSET_IOD / PIXEL_IOD)))
     lines = []
     for a, b in zip(starts, stops):

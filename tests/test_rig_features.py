@@ -210,8 +210,8 @@ def test_lip_line_beside_the_midline_is_the_widest_crease_there():
     # The rule this replaced: the first column beside the midline with a crease, its widest.
     orig = F._column_creases
 
-    def first_only(img, s, iod, mid_xy, j, *, creases_only=False, traced=()):
-        return [] if traced else orig(img, s, iod, mid_xy, j, creases_only=creases_only)
+    def first_only(img, s, iod, mid_xy, j, *, creases_only=False, traced=(), floor=None):
+        return [] if traced else orig(img, s, iod, mid_xy, j, creases_only=creases_only, floor=floor)
 
     import unittest.mock
 
