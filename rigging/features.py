@@ -66,6 +66,7 @@ CREASE_REACH_IOD = 0.1
 #: A lip line at least this wide (IOD) is clearly the mouth: the mouth FPs may then move with it by up
 #: to :data:`LINE_MAX_MOVE_IOD` (the warp's whole-mouth error), not just :data:`CORNER_MAX_MOVE_IOD`.
 CONFIDENT_WIDTH_IOD = 0.3
+LINE_MAX_MOVE_IOD = 0.3
 #: A lip line shorter than this share of the distance between the mouth corners the registration
 #: found is another crease (the nose's base above a lip line too shallow to follow: seeds
 #: 14023/decimated_2k/cm_rotated, 14053/decimated_2k/m, 14083/decimated_2k/cm_moved, 0.58-0.61,
@@ -73,7 +74,6 @@ CONFIDENT_WIDTH_IOD = 0.3
 #: fresh targets (14000-14011 x the bench's 6 variants, 14070-14081 x 6 others) the lip lines found
 #: measured 0.83 to 1.2 (the narrowest mouth: seed14079, 0.39 IOD).
 LINE_MIN_SHARE = 0.72
-LINE_MAX_MOVE_IOD = 0.3
 #: ... and followed sideways, column by column, moving at most this many pixels up or down per column.
 CREASE_STEP_PX = 2
 #: The crease may fade for up to this many columns (about 1 mm) and go on (a coarse mesh's facets).
