@@ -162,12 +162,14 @@ def _row_spans(t: _Tris, s: int, e: int, rt: np.ndarray, y: np.ndarray) -> tuple
     dq = np.stack([q[:, 1] - q[:, 2], q[:, 2] - q[:, 0], q[:, 0] - q[:, 1]], axis=1)
     ln = np.hypot(du, dq)
     l0, l1, l2 = ln[:, 0], ln[:, 1], ln[:, 2]
-    lmin = ln.min(1)
-    lmax = ln.max(1)
+    # Per-corner columns: reductions over an axis of length 3 are slow in numpy (same values).
+    lmin = np.minimum(np.minimum(l0, l1), l2)
+    lmax = np.maximum(np.maximum(l0, l1), l2)
     # Sine of the smallest angle = |area| * l_min / (l0 l1 l2).
     good = (np.abs(t.area[sl]) * lmin >= 1e-2 * (l0 * l1 * l2)) & (lmax <= 1e3) & (lmin > 0)
     adq = np.abs(dq)
-    good &= ((adq == 0) | (adq >= 1e-3 * ln)).all(1)
+    ok_e = (adq == 0) | (adq >= 1e-3 * ln)
+    good &= ok_e[:, 0] & ok_e[:, 1] & ok_e[:, 2]
     # Corners sorted by row: A (top), B, C (bottom); each edge as u = u_start + k (y - q_start).
     o = np.argsort(q, axis=1, kind="stable")
     qs = np.take_along_axis(q, o, axis=1)

@@ -251,10 +251,16 @@ class MeshWarp:
         p = np.asarray(p, dtype=np.float64)
         cl, tri, bary, _ = self.loc.query(p)
         f = self.f[tri]
-        n0 = (bary[:, :, None] * self.n0[f]).sum(1)
-        n1 = (bary[:, :, None] * self.n1[f]).sum(1)
+        b0, b1, b2 = bary[:, :1], bary[:, 1:2], bary[:, 2:]
+        f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
+
+        def interp(a: np.ndarray) -> np.ndarray:  # (bary[:, :, None] * a[f]).sum(1), the same sums
+            return b0 * a[f0] + b1 * a[f1] + b2 * a[f2]
+
+        n0 = interp(self.n0)
+        n1 = interp(self.n1)
         off = ((p - cl) * n0).sum(1, keepdims=True)
-        out = (bary[:, :, None] * self.x[f]).sum(1) + off * n1
+        out = interp(self.x) + off * n1
         if self.fallback is not None:
             out_b = self.boundary[tri]
             if out_b.any():
