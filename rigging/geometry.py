@@ -134,8 +134,12 @@ class SurfaceLocator:
         m = cand.shape[1]
         # Later repeats of a triangle in a row.
         keep = np.ones(cand.shape, dtype=bool)
+        cols = [np.ascontiguousarray(cand[:, j]) for j in range(m)]
         for j in range(1, m):
-            keep[:, j] = ~(cand[:, :j] == cand[:, j:j + 1]).any(1)
+            seen = cols[0] == cols[j]
+            for i in range(1, j):
+                seen |= cols[i] == cols[j]
+            keep[:, j] = ~seen
         per_row = keep.sum(1)
         flat = cand[keep]  # row by row, in list order
         row_end = np.cumsum(per_row)
