@@ -217,7 +217,7 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     if beside is not None:
         cols, rows, ends = beside
         row = rows[jm - cols[0]]
-        creases.append((ends[1] - ends[0], abs(row - (img.y0 - mid_xy[1]) / img.pixel), beside, True, row, np.nan))
+        creases.append((ends[1] - ends[0], abs(row - _band_rows(img, mid_xy)[0]), beside, True, row, np.nan))
     if creases:
         line = _pick_crease(creases, info)
         if info is not None and line is beside:
@@ -238,9 +238,7 @@ def _beside_midline(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarr
     reach = int(round(MIDLINE_GAP_IOD / PIXEL_IOD))
     # Columns with nothing over the threshold within the band have no crease (skipped), and the
     # image's floor for holes is the same for every column.
-    im = (img.y0 - mid_xy[1]) / img.pixel
-    band = int(round(CREASE_BAND_IOD / PIXEL_IOD))
-    lo, hi = max(int(im) - band, 0), min(int(im) + band + 1, h)
+    _, lo, hi = _band_rows(img, mid_xy)
     if hi <= lo:
         return None
     any_crease = (s[lo:hi] >= CREASE_DEPTH_IOD * iod).any(0)
@@ -272,6 +270,14 @@ MIDLINE_GAP_IOD = 0.1
 JOIN_ROWS_IOD = 0.03
 
 
+def _band_rows(img: MouthImage, mid_xy: np.ndarray) -> tuple[float, int, int]:
+    """(row of ``mid_xy``'s height, first row, end row) of the band :data:`CREASE_BAND_IOD` around
+    it in which creases are looked for."""
+    im = (img.y0 - mid_xy[1]) / img.pixel
+    band = int(round(CREASE_BAND_IOD / PIXEL_IOD))
+    return im, max(int(im) - band, 0), min(int(im) + band + 1, img.depth.shape[0])
+
+
 def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, jm: int, *,
                     creases_only: bool = False, traced: list = (), floor: float | None = None) -> list:
     """The creases crossing column ``jm`` within :data:`CREASE_BAND_IOD` of ``mid_xy``'s height,
@@ -282,9 +288,7 @@ def _column_creases(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarr
     image's ``np.nanmin(img.depth) - iod``, if the caller has it."""
     h, w = s.shape
     thr = CREASE_DEPTH_IOD * iod
-    im = (img.y0 - mid_xy[1]) / img.pixel
-    band = int(round(CREASE_BAND_IOD / PIXEL_IOD))
-    lo, hi = max(int(im) - band, 0), min(int(im) + band + 1, h)
+    im, lo, hi = _band_rows(img, mid_xy)
     if hi <= lo:
         return []
     col = s[lo:hi, jm]
