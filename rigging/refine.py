@@ -155,6 +155,10 @@ NICP_EXACT_EDGE_IOD = 0.08
 #: lip bleed 161 -> 156; 0.3 measured the same as 0.1 on dev faces.
 NICP_COMPAT_MU_IOD = 0.1
 
+#: Relative residual at which a refinement round's conjugate gradients stop (warm-started from the
+#: round before, so a round's small error is corrected by the next).
+PCG_TOL = 1e-5
+
 
 def _edges(faces: np.ndarray) -> np.ndarray:
     return unique_edges(faces)[0]
@@ -315,11 +319,10 @@ def _pcg(a, b: np.ndarray, x: np.ndarray, *, tol: float = 1e-7, maxiter: int = 3
     """Jacobi-preconditioned conjugate gradients on the columns of ``b`` (n, k) at once, from ``x``
     (updates in place in preallocated buffers).
 
-    The columns are held as rows ((k, n), contiguous): a column's dot product is then a running
-    sum along one row (``np.cumsum``), which adds the products in the order ``(u * v).sum(0)``
-    adds an (n, k) array's, so the answers are the same bit for bit, in a quarter of the time of
-    ``einsum`` over columns; the product by ``a`` is one sparse product per row, each summing in
-    the order the (n, k) product does."""
+    The columns are held as rows ((k, n), contiguous): a column's dot product is one ``einsum``
+    along a row (8 us for three rows of 2963 at 12k, against 50 us for the running sum that
+    reproduced the (n, k) layout's order of addition; the answers differ in the last bits only),
+    and the product by ``a`` is one sparse product per row."""
     dinv = 1.0 / a.diagonal()
     k = b.shape[1]
     bt = np.ascontiguousarray(b.T, dtype=np.float64)
@@ -332,8 +335,7 @@ def _pcg(a, b: np.ndarray, x: np.ndarray, *, tol: float = 1e-7, maxiter: int = 3
         return out
 
     def rowdot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        np.multiply(u, v, out=tmp)
-        return np.cumsum(tmp, axis=1)[:, -1]
+        return np.einsum("ij,ij->i", u, v)
 
     r = bt - matvec(xt, np.empty_like(bt))
     z = r * dinv
@@ -342,8 +344,7 @@ def _pcg(a, b: np.ndarray, x: np.ndarray, *, tol: float = 1e-7, maxiter: int = 3
     rz = rowdot(r, z)
     stop = tol * tol * max(float((b * b).sum()), 1e-300)
     for _ in range(maxiter):
-        np.multiply(r, r, out=tmp)
-        if float(tmp.sum()) <= stop:
+        if float(np.vdot(r, r)) <= stop:
             break
         matvec(p, ap)
         alpha = (rz / np.maximum(rowdot(p, ap), 1e-300))[:, None]
@@ -491,7 +492,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         if lw > 0 and len(at):
             a = a + lw * btb
             b = b + lw * bta
-        x = _pcg(a.tocsr(), b, x, tol=1e-5)
+        x = _pcg(a.tocsr(), b, x, tol=PCG_TOL)
     # residual: the last round's pair distances (before its small final step; to the target's
     # vertices' tangent planes where its last round was not exact)
     return x, float(np.median(d[w > 0]) / iod) if (w > 0).any() else float("inf")
