@@ -451,13 +451,24 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     x = (x0 if start is None else start).copy()
     lim = MAX_PAIR_DISTANCE * iod
     steps = [(a, b) for a, b, k in schedule for _ in range(k)]
-    # The system matrix diag(w) + alpha reg, assembled on reg's own pattern (every patch vertex has
-    # edges, so the diagonal is stored) instead of a sparse sum per iteration.
+    # The system matrix diag(w) + alpha reg (+ lw btb), assembled on one fixed pattern (reg's, with
+    # btb's; every patch vertex has edges, so the diagonal is stored) instead of sparse sums per
+    # iteration: the same entries, added in the same order.
     reg.sum_duplicates()  # canonical: sorted, one entry per position
     rrow = np.repeat(np.arange(n), np.diff(reg.indptr))
     on_diag = reg.indices == rrow
     fast_a = int(on_diag.sum()) == n and (reg.diagonal() != 0).all()
-    diag_pos = np.flatnonzero(on_diag)
+    if fast_a:
+        btb.sum_duplicates()
+        if btb.nnz:
+            pat = (abs(reg) + abs(btb)).tocsr()
+            pat.sum_duplicates()
+        else:
+            pat = reg
+        pkey = np.repeat(np.arange(n), np.diff(pat.indptr)) * n + pat.indices
+        reg_pos = np.searchsorted(pkey, rrow * n + reg.indices)
+        btb_pos = np.searchsorted(pkey, np.repeat(np.arange(n), np.diff(btb.indptr)) * n + btb.indices)
+        diag_pos = reg_pos[on_diag]
     for it, (alpha, beta) in enumerate(steps):
         fn = cross3(x[ref_f[:, 1]] - x[ref_f[:, 0]], x[ref_f[:, 2]] - x[ref_f[:, 0]])
         nx = vf @ fn
@@ -482,17 +493,23 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
             diag += sc * cnt
             rhs += sc * acc
         lw = beta * n / max(len(at), 1)
+        anchored = lw > 0 and len(at)
+        b = rhs + alpha * reg_x0 + 1e-6 * x
+        if anchored:
+            b = b + lw * bta
         if fast_a:
-            data = alpha * reg.data
+            data = np.zeros(pat.nnz)
+            data[reg_pos] = alpha * reg.data
             data[diag_pos] += diag + 1e-6
-            a = sp.csr_matrix((data, reg.indices, reg.indptr), shape=reg.shape)
+            if anchored:
+                data[btb_pos] += lw * btb.data
+            a = sp.csr_matrix((data, pat.indices, pat.indptr), shape=reg.shape)
         else:
             a = sp.diags(diag + 1e-6) + alpha * reg
-        b = rhs + alpha * reg_x0 + 1e-6 * x
-        if lw > 0 and len(at):
-            a = a + lw * btb
-            b = b + lw * bta
-        x = _pcg(a.tocsr(), b, x, tol=PCG_TOL)
+            if anchored:
+                a = a + lw * btb
+            a = a.tocsr()
+        x = _pcg(a, b, x, tol=PCG_TOL)
     # residual: the last round's pair distances (before its small final step; to the target's
     # vertices' tangent planes where its last round was not exact)
     return x, float(np.median(d[w > 0]) / iod) if (w > 0).any() else float("inf")
