@@ -70,6 +70,10 @@ def make_template(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
                         iod_px=iod_px, iod=iod, px=px)
 
 
+#: Precision of the face search's transforms.
+NCC_DTYPE = np.float32
+
+
 class _MaskedNCC:
     """Masked normalised cross-correlation (Padfield 2012) of one image against many templates.
 
@@ -96,7 +100,7 @@ class _MaskedNCC:
         cached = self._image_fft.get(shape)
         if cached is None:
             stack = np.stack([self.mask] + self.channels + [c * c for c in self.channels])
-            f = fft.rfft2(stack, shape)  # one call for all: (1 + 2 channels, ...)
+            f = fft.rfft2(stack.astype(NCC_DTYPE), shape)  # one call for all: (1 + 2 channels, ...)
             k = len(self.channels)
             cached = (f[0], list(f[1:1 + k]), list(f[1 + k:]))
             self._image_fft[shape] = cached
@@ -109,7 +113,7 @@ class _MaskedNCC:
         h, w = self.h, self.w
 
         def back(f):
-            return fft.irfft2(f, shape)[r0:r0 + h, c0:c0 + w]
+            return fft.irfft2(f, shape)[r0:r0 + h, c0:c0 + w].astype(np.float64)
 
         f_tm = tfft.f_tm
         n = back(f_m * f_tm)
@@ -142,8 +146,8 @@ class _TemplateFFT:
 def template_fft(templates: list[np.ndarray], tmask: np.ndarray, shape: tuple[int, int]) -> _TemplateFFT:
     """The template-side transforms :meth:`_MaskedNCC.scores` needs."""
     flip = (slice(None, None, -1), slice(None, None, -1))
-    tm = tmask.astype(np.float64)[flip]
-    tts = [np.where(tmask, t, 0.0)[flip] for t in templates]
+    tm = tmask.astype(NCC_DTYPE)[flip]
+    tts = [np.where(tmask, t, 0.0).astype(NCC_DTYPE)[flip] for t in templates]
     return _TemplateFFT(shape=tuple(shape), template_shape=tmask.shape, f_tm=fft.rfft2(tm, shape),
                         f_t=[fft.rfft2(tt, shape) for tt in tts], f_tt=[fft.rfft2(tt * tt, shape) for tt in tts])
 
@@ -269,6 +273,21 @@ def _placement(template, img, pt, k, ij, shape) -> Similarity:
     return Similarity(s, np.eye(3), t)
 
 
+def _quantile(x: np.ndarray, q: float) -> float:
+    """``np.quantile(x, q)`` of a 1-D array (linear interpolation): the same value, computed as
+    numpy does from the two order statistics of one partition, in a twentieth of the time (13
+    against 270 us for 1500 values)."""
+    n = len(x)
+    vi = (n - 1) * q
+    lo = int(np.floor(vi))
+    hi = min(lo + 1, n - 1)
+    t = vi - lo
+    part = np.partition(x, (lo, hi))
+    a, b = part[lo], part[hi]
+    diff = b - a
+    return float(b - diff * (1 - t)) if t >= 0.5 else float(a + diff * t)
+
+
 def refine_similarity(ref_points: np.ndarray, target_points: np.ndarray, init: Similarity, *,
                       iterations: int = 20, keep: float = 0.8, with_rotation: bool = True,
                       tree: KDTree | None = None, ref_normals: np.ndarray | None = None,
@@ -303,7 +322,7 @@ def refine_similarity(ref_points: np.ndarray, target_points: np.ndarray, init: S
         fin = np.isfinite(d)
         if fin.sum() < 10:
             break
-        thr = np.quantile(d[fin], keep)
+        thr = _quantile(d[fin], keep)
         m = d <= thr
         # Fit ref = S(target) on the kept pairs.
         new = fit_similarity(q[m], ref_points[m])

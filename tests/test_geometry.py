@@ -91,3 +91,16 @@ def test_masked_ncc_matches_explicit_sums():
             expected, count = _slow_masked_ncc(img, imask, tmpl, tmask, i, j)
             assert round(n[i, j]) == count
             assert abs(ncc[i, j] - expected) < 1e-6
+
+
+def test_frame_quantile_is_numpys():
+    from rigging.frame import _quantile
+
+    rng = np.random.default_rng(5)
+    for it in range(3000):
+        n = int(rng.integers(1, 700))
+        x = rng.exponential(size=n) ** rng.uniform(0.5, 3.0)
+        if it % 3 == 0:
+            x = np.round(x, 2)  # ties
+        q = (0.8, 0.5, 0.0, 1.0, float(rng.uniform()))[it % 5]
+        assert _quantile(x, q) == float(np.quantile(x, q))
