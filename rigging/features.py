@@ -74,6 +74,13 @@ LINE_MAX_MOVE_IOD = 0.3
 #: fresh targets (14000-14011 x the bench's 6 variants, 14070-14081 x 6 others) the lip lines found
 #: measured 0.83 to 1.2 (the narrowest mouth: seed14079, 0.39 IOD).
 LINE_MIN_SHARE = 0.72
+#: A lip line joined from creases beside the midline (:func:`_beside_midline`) that would move the
+#: whole mouth more than this (IOD) is the nose's base, whose halves lie ~0.25 IOD above a lip
+#: line too shallow at the middle to follow (seeds 15032/base and 15070/decimated_2k: the mouth
+#: moved 0.23-0.27 IOD up onto it, FP error 8.6 %); no lip line is used. Of the 240 fresh targets
+#: (15040-15159) measured, 4 had a joined line: the other 3 the true lip line, none moving the
+#: mouth; seed13060/subdivided_100k's (the reason for joining) moves it 0.065.
+JOINED_MAX_SHIFT_IOD = 0.15
 #: ... and followed sideways, column by column, moving at most this many pixels up or down per column.
 CREASE_STEP_PX = 2
 #: The crease may fade for up to this many columns (about 1 mm) and go on (a coarse mesh's facets).
@@ -528,18 +535,22 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     span = abs(fp[fp_index("mouth_corner_l"), 0] - fp[fp_index("mouth_corner_r"), 0])
     if (ends[1] - ends[0]) * img.pixel < LINE_MIN_SHARE * span:
         return fp, found  # a shorter crease (the nose's base), not the lip line
+    width = (ends[1] - ends[0]) * PIXEL_IOD
+    jm = int(round(img.col(mid[0])))
+    shift = None
+    if width >= CONFIDENT_WIDTH_IOD and cols[0] <= jm <= cols[-1]:
+        line_y = img.xy(rows[jm - cols[0]], jm)[1]
+        offset = LINE_OFFSET_IOD if line_offset is None else line_offset
+        shift = line_y - (mid[1] + offset * iod)
+        if trace.get("joined") and abs(shift) > JOINED_MAX_SHIFT_IOD * iod:
+            return fp, found  # halves of another crease (the nose's base), not the lip line
     if info is not None:
         xy = np.array([img.xy(r, c) for r, c in zip(rows, cols)])
         # the ends at their sub-pixel columns, on the end rows
         info["lip_line"] = np.vstack([[img.xy(rows[0], ends[0])[0], xy[0, 1]], xy,
                                       [img.xy(rows[-1], ends[1])[0], xy[-1, 1]]])
-    width = (ends[1] - ends[0]) * PIXEL_IOD
-    jm = int(round(img.col(mid[0])))
-    if width >= CONFIDENT_WIDTH_IOD and cols[0] <= jm <= cols[-1]:
+    if shift is not None:
         # A clear lip line: the whole mouth follows it vertically when the warp missed it.
-        line_y = img.xy(rows[jm - cols[0]], jm)[1]
-        offset = LINE_OFFSET_IOD if line_offset is None else line_offset
-        shift = line_y - (mid[1] + offset * iod)
         # A step this close below the nose tip is the nose's base, not the lips'. A crease (skin in
         # front of it on both sides) is not: where the registration missed the whole lower face,
         # the warped nose tip is as low as the mouth (seed9206/decimated: the lip line found lay

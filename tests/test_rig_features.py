@@ -227,6 +227,27 @@ def test_lip_line_beside_the_midline_is_the_widest_crease_there():
         np.testing.assert_array_equal(new[[fp_index(n) for n in F.MOUTH_FPS]], fp[[fp_index(n) for n in F.MOUTH_FPS]])
 
 
+def test_nose_base_joined_from_its_halves_does_not_move_the_mouth(monkeypatch):
+    """The lip crease too shallow over the middle 0.3 IOD to follow (none within reach of the
+    midline), and 0.25 IOD above it the nose's base, as wide as the mouth, in two halves beside
+    the midline: joined, they would move the whole mouth 0.27 IOD up onto the nose
+    (seeds 15032/base, 15070/decimated_2k: FP error 8.6 %). :data:`JOINED_MAX_SHIFT_IOD` refuses
+    such a line: no lip line, the mouth FPs stay where the registration put them."""
+    v, f = _slit_mesh(flat=(-0.15, 0.15), short=(0.25, 0.02, 0.22))
+    fp = _fps_near(v, f, np.random.default_rng(3))
+    mouth = [fp_index(n) for n in F.MOUTH_FPS]
+    monkeypatch.setattr(F, "JOINED_MAX_SHIFT_IOD", np.inf)
+    info = {}
+    new, found = F.lock_features(v, f, fp, IOD, info=info)
+    assert np.abs(info["lip_line"][:, 1] - 0.25).max() < 0.02  # the nose's base, joined
+    assert info["mouth_shift"] > 0.2 and (new[mouth, 1] - fp[mouth, 1]).min() > 0.2
+    monkeypatch.undo()
+    info = {}
+    new, found = F.lock_features(v, f, fp, IOD, info=info)
+    assert "lip_line" not in info and "mouth_shift" not in info and not any(found[n] for n in F.MOUTH_FPS)
+    np.testing.assert_array_equal(new[mouth], fp[mouth])
+
+
 def test_mouth_missed_by_two_lip_heights_next_to_the_mesh_border():
     """A long lower face: the warp put the mouth 0.2 IOD too high, so the search band reaches the
     mesh's top border (holes count as deep there, a crease as wide as the mesh). The border is not
