@@ -198,11 +198,22 @@ def cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out
 
 
+def face_cross(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 3) ``cross(v1 - v0, v2 - v0)`` per triangle (twice its area times its unit normal): the
+    same bits as ``cross3(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])``, a third of the time
+    (``np.take`` of contiguous corner columns is much faster than fancy indexing by a strided one)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    p0 = np.take(v, np.ascontiguousarray(f[:, 0]), axis=0)
+    return cross3(np.take(v, np.ascontiguousarray(f[:, 1]), axis=0) - p0,
+                  np.take(v, np.ascontiguousarray(f[:, 2]), axis=0) - p0)
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(n, 3) area-weighted unit vertex normals (zero for unused vertices)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    fn = cross3(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = face_cross(v, f)
     idx = f.T.ravel()  # corner 0 of every face, then corner 1, then corner 2 (np.add.at's order)
     n = np.column_stack([np.bincount(idx, weights=np.tile(fn[:, k], 3), minlength=len(v)) for k in range(3)])
     ln = np.linalg.norm(n, axis=1, keepdims=True)
@@ -212,7 +223,7 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(m, 3) unit normals of the triangles (right-handed winding; zero area gives zero)."""
     v = vertices
-    fn = cross3(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    fn = face_cross(v, faces)
     fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-30
     return fn
 
@@ -224,7 +235,7 @@ def used_vertices(faces: np.ndarray, n_vertices: int) -> np.ndarray:
 
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     v = vertices
-    return 0.5 * np.linalg.norm(cross3(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]), axis=1)
+    return 0.5 * np.linalg.norm(face_cross(v, faces), axis=1)
 
 
 def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, *, seed: int = 0

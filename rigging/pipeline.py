@@ -236,7 +236,7 @@ def _winds_inward(v: np.ndarray, f: np.ndarray) -> bool:
     curves back at its sides) sweep a positive one with their normals outward."""
     if len(f) == 0:
         return False
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    a, b, c = (np.take(v, np.ascontiguousarray(f[:, k]), axis=0) for k in range(3))
     area = 0.5 * np.linalg.norm(cross3(b - a, c - a), axis=1)
     if area.sum() <= 0:
         return False

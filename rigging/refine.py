@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rigging.kdtree import KDTree
-from rigging.geometry import SurfaceLocator, cross3, unique_edges, vertex_normals
+from rigging.geometry import SurfaceLocator, cross3, face_cross, unique_edges, vertex_normals
 from rigging.rbf import RBFWarp
 
 #: Kernel widths (fraction of the IOD) of the successive rounds: coarse shape first, then detail.
@@ -211,7 +211,7 @@ def _boundary_triangles(faces: np.ndarray) -> np.ndarray:
 
 
 def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = cross3(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = face_cross(v, f)
     # Corner 0 of every face, then corner 1, then corner 2: the sums np.add.at per corner gives.
     idx = np.asarray(f).T.ravel()
     n = np.column_stack([np.bincount(idx, weights=np.tile(fn[:, k], 3), minlength=len(v)) for k in range(3)])
@@ -469,8 +469,10 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         reg_pos = np.searchsorted(pkey, rrow * n + reg.indices)
         btb_pos = np.searchsorted(pkey, np.repeat(np.arange(n), np.diff(btb.indptr)) * n + btb.indices)
         diag_pos = reg_pos[on_diag]
+    rf0, rf1, rf2 = (np.ascontiguousarray(ref_f[:, k]) for k in range(3))
     for it, (alpha, beta) in enumerate(steps):
-        fn = cross3(x[ref_f[:, 1]] - x[ref_f[:, 0]], x[ref_f[:, 2]] - x[ref_f[:, 0]])
+        p0 = np.take(x, rf0, axis=0)
+        fn = cross3(np.take(x, rf1, axis=0) - p0, np.take(x, rf2, axis=0) - p0)  # geometry.face_cross
         nx = vf @ fn
         nx /= np.linalg.norm(nx, axis=1, keepdims=True) + 1e-30
         if planes is not None and (it < len(steps) - 1 or not exact_last):
