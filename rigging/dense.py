@@ -174,6 +174,16 @@ def closest_projector(vertices: np.ndarray, faces: np.ndarray) -> "ClosestProjec
 _SAMPLE_BARY = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
 
 
+def _triangle_samples(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m * 4, 3) the :data:`_SAMPLE_BARY` points of every triangle, triangle by triangle: the same
+    sums as ``np.einsum("sk,mkd->msd", _SAMPLE_BARY, vertices[faces])``, a quarter of the time."""
+    v0, v1, v2 = (np.take(vertices, np.ascontiguousarray(faces[:, c]), axis=0) for c in range(3))
+    out = np.empty((len(faces), len(_SAMPLE_BARY), 3))
+    for s, (a, b, c) in enumerate(_SAMPLE_BARY):
+        out[:, s] = a * v0 + b * v1 + c * v2
+    return out.reshape(-1, 3)
+
+
 #: :class:`ClosestProjector` answers exactly (the slower full search) for points farther from the
 #: surface than this share of the longest edge of the triangle found.
 FAR_SHARE = 0.5
@@ -193,7 +203,7 @@ class ClosestProjector:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
         self.v = np.asarray(vertices, dtype=np.float64)
         self.f = np.asarray(faces, dtype=np.int64)
-        pts = np.einsum("sk,mkd->msd", _SAMPLE_BARY, self.v[self.f]).reshape(-1, 3)
+        pts = _triangle_samples(self.v, self.f)
         self.sample_tri = np.repeat(np.arange(len(self.f)), len(_SAMPLE_BARY))
         self.tree = KDTree(pts)
         self.cand = _edge_neighbours(self.f)  # (m, 4)
@@ -282,9 +292,8 @@ def compatible_match(points: np.ndarray, normals: np.ndarray, mesh_v: np.ndarray
     n = np.asarray(normals, dtype=np.float64)
     if len(p) == 0:
         return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, bool)
-    tv = mesh_v[mesh_f]
     fn = face_normals(mesh_v, mesh_f)
-    samples = np.einsum("sk,mkd->msd", _SAMPLE_BARY, tv).reshape(-1, 3)
+    samples = _triangle_samples(mesh_v, mesh_f)
     owner = np.repeat(np.arange(len(mesh_f)), len(_SAMPLE_BARY))
     k = min(k, len(samples))
     _, si = KDTree(samples).query(p, k=k)

@@ -336,6 +336,72 @@ def refine_similarity(ref_points: np.ndarray, target_points: np.ndarray, init: S
     return sim, res
 
 
+@dataclass
+class ScaledFrame:
+    """``y = scales * sim(x) + shift``: a similarity, then a scale along each reference axis (the
+    target face's proportions made the reference's)."""
+
+    sim: Similarity
+    scales: np.ndarray  # (3,)
+    shift: np.ndarray   # (3,)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return self.sim(x) * self.scales + self.shift
+
+    def inverse(self) -> "_InverseScaledFrame":
+        return _InverseScaledFrame(self)
+
+
+@dataclass
+class _InverseScaledFrame:
+    frame: ScaledFrame
+
+    def __call__(self, y: np.ndarray) -> np.ndarray:
+        f = self.frame
+        return f.sim.inverse()((np.asarray(y, dtype=np.float64) - f.shift) / f.scales)
+
+
+#: Each reference axis's scale of :func:`fit_axis_scales` stays within these bounds.
+AXIS_SCALE_RANGE = (0.75, 1.35)
+
+
+def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray, normals: np.ndarray, *,
+                    iterations: int = 20, keep: float = 0.8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Trimmed ICP of a rotation, then a scale and a shift along each axis:
+    ``ref_points ~ scales * (points @ rotation.T) + shift`` (the target's surface samples
+    ``points``, in the reference frame after the similarity; pairs whose normals disagree dropped,
+    the nearest ``keep`` share kept; each iteration fits the rotation with the scales fixed, then
+    the scales). A similarity fits a face much narrower or longer than the reference by a
+    compromise, its pitch included (seed15249: its FPs are 1.17 x and 0.88 x the reference's
+    along x and y after the best similarity; this fit measures 1.16 and 0.90 on its surface; faces
+    of ordinary proportions 0.96-1.03).
+
+    Returns (rotation (3, 3), scales (3,), shift (3,))."""
+    tree = KDTree(points)
+    rot, d, t = np.eye(3), np.ones(3), np.zeros(3)
+    lo, hi = AXIS_SCALE_RANGE
+    for it in range(iterations):
+        # Reference samples in the points' frame: undo the shift, the scales and the rotation.
+        dist, j = tree.query(((ref_points - t) / d) @ rot)
+        ok = ((ref_normals * d) @ rot * normals[j]).sum(1) > MIN_NORMAL_COS * np.linalg.norm(ref_normals * d, axis=1)
+        if ok.sum() < 10:
+            break
+        m = ok & (dist <= _quantile(dist[ok], keep))
+        q, r = points[j[m]], ref_points[m]
+        # The rotation, scales fixed: q onto the reference samples with the scales undone.
+        rot = fit_similarity(q, (r - t) / d, with_scale=False).rotation
+        qr = q @ rot.T
+        qm, rm = qr.mean(0), r.mean(0)
+        qc = qr - qm
+        new = np.clip(((qc * (r - rm)).sum(0)) / np.maximum((qc * qc).sum(0), 1e-30), lo, hi)
+        t = rm - new * qm
+        change = float(np.abs(new / d - 1).max())
+        d = new
+        if change < 1e-4 and it > 2:
+            break
+    return rot, d, t
+
+
 def rotation_angle_deg(r: np.ndarray) -> float:
     """Angle of rotation matrix ``r`` in degrees."""
     return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0))))
@@ -350,7 +416,7 @@ def frontal_view_bounds(fp: np.ndarray, iod: float) -> tuple[tuple[float, float]
     return ((cx - half, cx + half), (cy - half, cy + half))
 
 
-__all__ = ["FaceTemplate", "make_template", "locate_face", "refine_similarity", "face_box",
+__all__ = ["FaceTemplate", "make_template", "locate_face", "refine_similarity", "face_box", "fit_axis_scales", "ScaledFrame",
            "frontal_view_bounds", "DepthImage", "ndimage"]
 
 

@@ -29,7 +29,7 @@ from rigging import weights as wmod
 from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
-from rigging.frame import FaceTemplate, align_to_reference, frontal_view_bounds, make_template
+from rigging.frame import FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds, make_template
 from rigging.geometry import SurfaceLocator, cross3, face_areas, face_normals, surface_samples, used_vertices, vertex_normals
 from rigging.landmarks import find_landmarks
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
@@ -89,6 +89,19 @@ REFINE_SCHEDULE = ((100.0, 0.0, 2), (30.0, 0.0, 2), (10.0, 0.0, 2), (3.0, 0.0, 2
 #: Weight of the eye openings' rim anchors in the refinement (rigging.eyes; 0: off), as the
 #: schedule's landmark weight.
 EYE_ANCHOR_WEIGHT = 0.1
+
+#: Whether the full method turns and scales the target along each reference axis after the
+#: similarity frame (:func:`rigging.frame.fit_axis_scales`): faces narrower or longer than the
+#: reference (a receding chin on a long lower face) were fitted by a similarity that compromised,
+#: and the refinement could not stretch the rest (seeds 14052, 14139, 15249: 4-7 % FP error, the
+#: jaw 0.35 IOD off). Measured on 960 fresh targets (seeds 15000-15039 and 15200-15279 x 6
+#: variants each, four sets): FP median 1.93 -> 1.91, 1.86 -> 1.86, 2.00 -> 1.93, 2.14 -> 2.06 %,
+#: p90 3.02 -> 2.67, 3.06 -> 2.57, 2.95 -> 2.72, 3.37 -> 3.09 %, max 5.65 -> 4.11, 3.79 -> 3.22,
+#: 4.06 -> 3.60, 7.00 -> 6.96 %, weight error 0.0476 -> 0.0438, 0.0449 -> 0.0425, 0.0458 ->
+#: 0.0438, 0.0531 -> 0.0495, deformation ratio 1.240 -> 1.220, 1.265 -> 1.244, 1.227 -> 1.219,
+#: 1.263 -> 1.248, lip bleed the same (+-3). The fit starts from the similarity: where that is
+#: pitched to fit the face's length (seed15249's bust and mask variants) it stays there.
+AXIS_SCALES = True
 
 #: Confidence below this adds a warning to the report.
 LOW_CONFIDENCE = 0.5
@@ -356,7 +369,17 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     if finfo["rotation_deg"] > 25:
         warnings.append(f"the face was turned {finfo['rotation_deg']:.0f} degrees from +Z; it was rotated to "
                         "frontal, check the result (easyrig expects the face to look toward +Z)")
-    v = sim(v_in)  # target in the reference frame
+    frame = sim
+    axis_scales = np.ones(3)
+    if not paper and AXIS_SCALES:
+        # Beyond the paper: the face's own proportions (rigging.frame.fit_axis_scales).
+        vs = sim(v_in)
+        used_f = used_vertices(fs, len(v_in))
+        turn, axis_scales, shift = fit_axis_scales(ref.vertices[rc.icp_vertices], rc.normals[rc.icp_vertices],
+                                                   vs[used_f], vertex_normals(vs, fs)[used_f])
+        sim = Similarity(sim.scale, turn @ sim.rotation, turn @ sim.translation)
+        frame = ScaledFrame(sim, axis_scales, shift)
+    v = frame(v_in)  # target in the reference frame
     done("frame")
 
     # --- depth images -----------------------------------------------------------------------
@@ -510,7 +533,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     done("weights")
 
     # --- back to the target's frame ----------------------------------------------------------
-    back = sim.inverse()
+    back = frame.inverse()
     fp_out = back(fp_snap)
     head_out = back(ref.head_position[None])[0]
     # The closest point commutes with a similarity: query the target in the reference frame (tloc).
@@ -536,8 +559,9 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "confidence": round(conf, 3),
         "confidence_terms": {k: round(float(x), 4) for k, x in conf_parts.items()},
         "frame": {"scale": float(sim.scale), "rotation_deg": round(finfo["rotation_deg"], 2),
-                  "template_ncc": round(finfo["ncc"], 3), "icp_residual_iod": round(finfo["residual_iod"], 4)},
-        "iod": float(iod / sim.scale),
+                  "template_ncc": round(finfo["ncc"], 3), "icp_residual_iod": round(finfo["residual_iod"], 4),
+                  "axis_scales": [round(float(x), 4) for x in axis_scales]},
+        "iod": float(iod / (sim.scale * axis_scales[0])),
         "face_vertices": int(len(idx)),
         "lip_vertices_swapped": int(n_lip),
         "rigid_parts": rigid_parts,
@@ -545,7 +569,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "eye_openings": int(n_eyes),
         "reanchored": bool(reanchor),
     }
-    debug = {"sim": sim, "landmarks": lm, "tdepth": tdepth, "warped": warped, "inside": inside, "fwd": fwd,
+    debug = {"sim": frame, "landmarks": lm, "tdepth": tdepth, "warped": warped, "inside": inside, "fwd": fwd,
              "ref_cache": rc, "fp_ref_frame": fp_snap, "target_ref_frame": v, "skin_faces": fs}
     if debug_dir is not None:
         from rigging.debugviz import write_debug_figures

@@ -104,3 +104,28 @@ def test_frame_quantile_is_numpys():
             x = np.round(x, 2)  # ties
         q = (0.8, 0.5, 0.0, 1.0, float(rng.uniform()))[it % 5]
         assert _quantile(x, q) == float(np.quantile(x, q))
+
+
+def test_axis_scales_recover_a_face_of_other_proportions():
+    """The reference face narrowed, lengthened and pitched 4 degrees: the frame's per-axis fit
+    finds the scales back (within 2 %) and the pitch; on the reference as it is, scales of 1."""
+    from rigging.frame import fit_axis_scales, rotation_angle_deg
+    from rigging.geometry import used_vertices, vertex_normals
+    from rigging.pipeline import IMAGE_SIZE, _ref_cache, registration_rig
+    from tools.evalfaces import default_reference
+
+    ref = registration_rig(default_reference())
+    rc = _ref_cache(ref, None, IMAGE_SIZE)
+    rp, rn = ref.vertices[rc.icp_vertices], rc.normals[rc.icp_vertices]
+    c = rp.mean(0)
+    a = np.radians(4.0)
+    pitch = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    for true, turn in (([0.87, 1.12, 1.0], pitch), ([1.1, 0.92, 0.97], np.eye(3)), ([1.0, 1.0, 1.0], np.eye(3))):
+        v = ((ref.vertices - c) / np.array(true)) @ turn.T + c
+        used = used_vertices(ref.faces, len(v))
+        rot, d, t = fit_axis_scales(rp, rn, v[used], vertex_normals(v, ref.faces)[used])
+        np.testing.assert_allclose(d, true, atol=0.02)
+        assert rotation_angle_deg(rot @ turn) < 1.0  # the pitch undone
+        # The fitted map carries the target's face back onto the reference's.
+        back = (v[rc.icp_vertices] @ rot.T) * d + t
+        assert np.median(np.linalg.norm(back - rp, axis=1)) < 0.01 * rc.iod
