@@ -366,7 +366,7 @@ AXIS_SCALE_RANGE = (0.75, 1.35)
 
 
 def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray, normals: np.ndarray, *,
-                    iterations: int = 20, keep: float = 0.8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    iterations: int = 40, keep: float = 0.8) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Trimmed ICP of a rotation, then a scale and a shift along each axis:
     ``ref_points ~ scales * (points @ rotation.T) + shift`` (the target's surface samples
     ``points``, in the reference frame after the similarity; pairs whose normals disagree dropped,
@@ -374,11 +374,16 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
     the scales). A similarity fits a face much narrower or longer than the reference by a
     compromise, its pitch included (seed15249: its FPs are 1.17 x and 0.88 x the reference's
     along x and y after the best similarity; this fit measures 1.16 and 0.90 on its surface; faces
-    of ordinary proportions 0.96-1.03).
+    of ordinary proportions 0.96-1.03). Scales converge slowly (an ICP's linear rate: seed15249's
+    face mask reached 0.95, 0.90 and 0.85 down after 10, 20 and 40 iterations); faces of ordinary
+    proportions stop after a few (a change under 1e-4).
 
-    Returns (rotation (3, 3), scales (3,), shift (3,))."""
+    Returns (rotation (3, 3), scales (3,), shift (3,), residual: the last iteration's mean kept
+    pair distance, times one plus the share of pairs dropped for their normals, as
+    :func:`refine_similarity`'s)."""
     tree = KDTree(points)
     rot, d, t = np.eye(3), np.ones(3), np.zeros(3)
+    res = np.inf
     lo, hi = AXIS_SCALE_RANGE
     for it in range(iterations):
         # Reference samples in the points' frame: undo the shift, the scales and the rotation.
@@ -387,6 +392,7 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
         if ok.sum() < 10:
             break
         m = ok & (dist <= _quantile(dist[ok], keep))
+        res = float(np.mean(dist[m]) * (1.0 + (1.0 - ok.mean())))
         q, r = points[j[m]], ref_points[m]
         # The rotation, scales fixed: q onto the reference samples with the scales undone.
         rot = fit_similarity(q, (r - t) / d, with_scale=False).rotation
@@ -399,7 +405,7 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
         d = new
         if change < 1e-4 and it > 2:
             break
-    return rot, d, t
+    return rot, d, t, res
 
 
 def rotation_angle_deg(r: np.ndarray) -> float:
@@ -420,11 +426,45 @@ __all__ = ["FaceTemplate", "make_template", "locate_face", "refine_similarity", 
            "frontal_view_bounds", "DepthImage", "ndimage"]
 
 
+#: With ``axis_rank``, candidate frames fitting within this factor of the best ICP residual whose
+#: scales differ from its by more than :data:`AXIS_RANK_SCALE_GAP` (relative) are ranked again
+#: by the residual after :func:`fit_axis_scales` (of :data:`AXIS_RANK_ITERATIONS`): a face of
+#: other proportions fits a similarity of the wrong scale better than the right one, and the
+#: per-axis fit from there finds no better (seed15249's bust: 1.25 x the scale of its FPs' best
+#: similarity, residual 0.033 against 0.040 for the one at 1.03, whose per-axis fit reaches 0.016
+#: against 0.023).
+AXIS_RANK_RESIDUAL = 1.5
+AXIS_RANK_SCALE_GAP = 0.08
+AXIS_RANK_ITERATIONS = 20
+
+
+def _rank_by_axis_fit(fitted: list, best: tuple, sub: np.ndarray, subn: np.ndarray, pts: np.ndarray,
+                      tn: np.ndarray) -> tuple:
+    """The candidate (similarity, residual, score) of ``fitted`` whose per-axis fit fits best, among
+    those near ``best`` in residual that disagree with it in scale (else ``best``)."""
+    near = [c for c in fitted if c[1] <= AXIS_RANK_RESIDUAL * best[1]]
+    if not any(abs(c[0].scale / best[0].scale - 1) > AXIS_RANK_SCALE_GAP for c in near):
+        return best
+    # One per scale (the same placement found again from another yaw fits the same).
+    pool: list = []
+    for c in sorted(near, key=lambda c: c[1]):
+        if all(abs(c[0].scale / o[0].scale - 1) > 0.02 for o in pool):
+            pool.append(c)
+
+    def after_axes(c):
+        sim = c[0]
+        return fit_axis_scales(sub, subn, sim(pts), tn @ sim.rotation.T, iterations=AXIS_RANK_ITERATIONS)[3]
+
+    return min(pool, key=after_axes)
+
+
 def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
                        *, depth_fn: DepthFn | None = None, with_rotation: bool = True,
-                       ref_normals: np.ndarray | None = None) -> tuple[Similarity, dict]:
+                       ref_normals: np.ndarray | None = None, axis_rank: bool = False) -> tuple[Similarity, dict]:
     """The similarity target -> reference frame: face location by NCC, then trimmed ICP from each
-    candidate placement; the candidate whose ICP fits best (residual over the reference IOD) wins.
+    candidate placement; the candidate whose ICP fits best (residual over the reference IOD) wins
+    (``axis_rank``: the best after a per-axis fit where close candidates disagree in scale,
+    :func:`_rank_by_axis_fit`, for a caller that fits :func:`fit_axis_scales` next).
 
     Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg`` and
     ``yaws_searched`` (1, or 3 with the turned searches).
@@ -452,12 +492,14 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         return [(score, init.compose(turn)) for score, init in loc.candidates]
 
     best = None
+    fitted = []
 
     def fit(batch: list) -> None:
         nonlocal best
         for score, init in batch:
             sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree,
                                          ref_normals=subn, target_normals=tn)
+            fitted.append((sim, res, score))
             if best is None or res < best[1]:
                 best = (sim, res, score)
 
@@ -471,6 +513,8 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         yaws = 3
     if best[1] > RETRY_RESIDUAL_IOD * template.iod:
         fit([p for per_yaw in cands for p in per_yaw[CANDIDATES:]])
+    if axis_rank and subn is not None and len(fitted) > 1:
+        best = _rank_by_axis_fit(fitted, best, sub, subn, pts, tn)
     sim, res = refine_similarity(ref_points, pts, best[0], iterations=15, with_rotation=with_rotation, tree=tree,
                                  ref_normals=ref_normals, target_normals=tn)
     return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation),

@@ -91,16 +91,16 @@ REFINE_SCHEDULE = ((100.0, 0.0, 2), (30.0, 0.0, 2), (10.0, 0.0, 2), (3.0, 0.0, 2
 EYE_ANCHOR_WEIGHT = 0.1
 
 #: Whether the full method turns and scales the target along each reference axis after the
-#: similarity frame (:func:`rigging.frame.fit_axis_scales`): faces narrower or longer than the
-#: reference (a receding chin on a long lower face) were fitted by a similarity that compromised,
-#: and the refinement could not stretch the rest (seeds 14052, 14139, 15249: 4-7 % FP error, the
-#: jaw 0.35 IOD off). Measured on 960 fresh targets (seeds 15000-15039 and 15200-15279 x 6
-#: variants each, four sets): FP median 1.93 -> 1.91, 1.86 -> 1.86, 2.00 -> 1.93, 2.14 -> 2.06 %,
-#: p90 3.02 -> 2.67, 3.06 -> 2.57, 2.95 -> 2.72, 3.37 -> 3.09 %, max 5.65 -> 4.11, 3.79 -> 3.22,
-#: 4.06 -> 3.60, 7.00 -> 6.96 %, weight error 0.0476 -> 0.0438, 0.0449 -> 0.0425, 0.0458 ->
-#: 0.0438, 0.0531 -> 0.0495, deformation ratio 1.240 -> 1.220, 1.265 -> 1.244, 1.227 -> 1.219,
-#: 1.263 -> 1.248, lip bleed the same (+-3). The fit starts from the similarity: where that is
-#: pitched to fit the face's length (seed15249's bust and mask variants) it stays there.
+#: similarity frame (:func:`rigging.frame.fit_axis_scales`, its candidates ranked by
+#: ``align_to_reference(axis_rank=True)``): faces narrower or longer than the reference (a
+#: receding chin on a long lower face) were fitted by a similarity that compromised, and the
+#: refinement could not stretch the rest (seeds 14052, 14139, 15249: 4-7 % FP error, the jaw 0.35
+#: IOD off; now 1.0-2.7 %). Measured on fresh targets, 6 variants each: seeds 15000-15019, FP
+#: median 1.93 -> 1.91 %, p90 3.02 -> 2.71 %, max 5.65 -> 4.11 %, weight error 0.0476 -> 0.0435,
+#: deformation ratio 1.240 -> 1.218; 15240-15259: 2.17 -> 2.06 %, 3.59 -> 2.98 %, 7.00 -> 4.01 %,
+#: 0.0555 -> 0.0489, 1.247 -> 1.224; lip bleed the same (+-2). The fit without the ranking and
+#: with 20 iterations, on 720 more (15020-15039, 15200-15279): p90 3.06 -> 2.57, 2.95 -> 2.72,
+#: 3.37 -> 3.09 %, weight error -0.002 to -0.004 on each set.
 AXIS_SCALES = True
 
 #: Confidence below this adds a warning to the report.
@@ -363,7 +363,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                         "turned outward for rigging and are written as given")
     try:
         sim, finfo = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v_in, fs, depth_fn=depth_fn,
-                                        with_rotation=not paper, ref_normals=rc.normals[rc.icp_vertices])
+                                        with_rotation=not paper, ref_normals=rc.normals[rc.icp_vertices],
+                                        axis_rank=not paper and AXIS_SCALES)
     except ValueError as exc:
         raise EasyrigError(f"{src_name}: could not find a face in the mesh ({exc})") from None
     if finfo["rotation_deg"] > 25:
@@ -375,7 +376,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # Beyond the paper: the face's own proportions (rigging.frame.fit_axis_scales).
         vs = sim(v_in)
         used_f = used_vertices(fs, len(v_in))
-        turn, axis_scales, shift = fit_axis_scales(ref.vertices[rc.icp_vertices], rc.normals[rc.icp_vertices],
+        turn, axis_scales, shift, _ = fit_axis_scales(ref.vertices[rc.icp_vertices], rc.normals[rc.icp_vertices],
                                                    vs[used_f], vertex_normals(vs, fs)[used_f])
         sim = Similarity(sim.scale, turn @ sim.rotation, turn @ sim.translation)
         frame = ScaledFrame(sim, axis_scales, shift)

@@ -123,7 +123,7 @@ def test_axis_scales_recover_a_face_of_other_proportions():
     for true, turn in (([0.87, 1.12, 1.0], pitch), ([1.1, 0.92, 0.97], np.eye(3)), ([1.0, 1.0, 1.0], np.eye(3))):
         v = ((ref.vertices - c) / np.array(true)) @ turn.T + c
         used = used_vertices(ref.faces, len(v))
-        rot, d, t = fit_axis_scales(rp, rn, v[used], vertex_normals(v, ref.faces)[used])
+        rot, d, t, _ = fit_axis_scales(rp, rn, v[used], vertex_normals(v, ref.faces)[used])
         np.testing.assert_allclose(d, true, atol=0.02)
         assert rotation_angle_deg(rot @ turn) < 1.0  # the pitch undone
         # The fitted map carries the target's face back onto the reference's.

@@ -124,6 +124,28 @@ def test_face_mask_needs_the_frame_retry(reference):
     assert _err(r.rig.fp_positions, face.fp_true) < FP_ERROR_BOUND  # 3.9 % measured; 68 % before
 
 
+@pytest.mark.parametrize("variant", ["face_mask/mm_moved", "shoulders/mm_rotated"])
+def test_long_narrow_face_gets_its_own_proportions(reference, variant, monkeypatch):
+    """Seed 15249: a narrow face with a long lower face (its FPs 1.17 x the reference's across and
+    0.88 x down after their best similarity). The similarity frame alone fits it at the wrong
+    scale, the jaw 0.35 IOD high (FP error 6.5-7 %); the frame's per-axis fit, from the candidate
+    that fits best after it, finds its proportions (measured 1.03-2.1 %)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import FIXTURE_UNITS, eval_set
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        face = next(iter(eval_set([15249], [variant], reference=reference, units=FIXTURE_UNITS)))
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    sx, sy, _ = r.report["frame"]["axis_scales"]
+    assert sx > 1.05 and sy < 0.93, (sx, sy)
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.03
+    monkeypatch.setattr(P, "AXIS_SCALES", False)
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["axis_scales"] == [1.0, 1.0, 1.0]
+    assert _err(r.rig.fp_positions, face.fp_true) > 0.05
+
+
 def test_bad_input_raises_easyrig_error(reference):
     from rigging.errors import EasyrigError
     from rigging.pipeline import rig
