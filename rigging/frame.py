@@ -361,8 +361,10 @@ class _InverseScaledFrame:
         return f.sim.inverse()((np.asarray(y, dtype=np.float64) - f.shift) / f.scales)
 
 
-#: Each reference axis's scale of :func:`fit_axis_scales` stays within these bounds.
+#: Each reference axis's scale of :func:`fit_axis_scales` stays within these bounds ...
 AXIS_SCALE_RANGE = (0.75, 1.35)
+#: ... and its iterations stop when no scale changes by more than this (relative).
+AXIS_FIT_TOL = 1e-4
 
 
 def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray, normals: np.ndarray, *,
@@ -376,7 +378,7 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
     along x and y after the best similarity; this fit measures 1.16 and 0.90 on its surface; faces
     of ordinary proportions 0.96-1.03). Scales converge slowly (an ICP's linear rate: seed15249's
     face mask reached 0.95, 0.90 and 0.85 down after 10, 20 and 40 iterations); faces of ordinary
-    proportions stop after a few (a change under 1e-4).
+    proportions stop after a few (:data:`AXIS_FIT_TOL`).
 
     Returns (rotation (3, 3), scales (3,), shift (3,), residual: the last iteration's mean kept
     pair distance, times one plus the share of pairs dropped for their normals, as
@@ -403,7 +405,7 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
         t = rm - new * qm
         change = float(np.abs(new / d - 1).max())
         d = new
-        if change < 1e-4 and it > 2:
+        if change < AXIS_FIT_TOL and it > 2:
             break
     return rot, d, t, res
 
