@@ -537,7 +537,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     back = frame.inverse()
     fp_out = back(fp_snap)
     head_out = back(ref.head_position[None])[0]
-    # The closest point commutes with a similarity: query the target in the reference frame (tloc).
+    # The FPs lie on the target's surface in the reference frame (tloc); the frame is affine, so their
+    # triangles and barycentric coordinates there are theirs in the target's own frame.
     _, fp_tri, fp_bary, _ = tloc.query(fp_snap)
     fp_tri = np.flatnonzero(skin_faces_mask)[fp_tri]
     out = Rig(vertices=v_in, faces=f_in, fp_positions=fp_out, head_position=head_out, joints=joints,
