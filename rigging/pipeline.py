@@ -29,7 +29,8 @@ from rigging import weights as wmod
 from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
-from rigging.frame import FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds, make_template
+from rigging.frame import (FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds,
+                           make_template)
 from rigging.geometry import SurfaceLocator, cross3, face_areas, face_normals, surface_samples, used_vertices, vertex_normals
 from rigging.landmarks import find_landmarks
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
