@@ -494,28 +494,28 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn)
         return [(score, init.compose(turn)) for score, init in loc.candidates]
 
-    best = None
-    fitted = []
+    fitted: list = []  # (similarity, residual, NCC score) of every placement fitted
 
     def fit(batch: list) -> None:
-        nonlocal best
         for score, init in batch:
             sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree,
                                          ref_normals=subn, target_normals=tn)
             fitted.append((sim, res, score))
-            if best is None or res < best[1]:
-                best = (sim, res, score)
+
+    def best_residual() -> float:
+        return min(c[1] for c in fitted)
 
     cands = [placements(0.0)]
     fit(cands[0][:CANDIDATES])
     yaws = 1
-    if with_rotation and (EARLY_ACCEPT_IOD is None or best[1] > EARLY_ACCEPT_IOD * template.iod):
+    if with_rotation and (EARLY_ACCEPT_IOD is None or best_residual() > EARLY_ACCEPT_IOD * template.iod):
         for yaw in (-TRY_YAW_DEG, TRY_YAW_DEG):
             cands.append(placements(yaw))
             fit(cands[-1][:CANDIDATES])
         yaws = 3
-    if best[1] > RETRY_RESIDUAL_IOD * template.iod:
+    if best_residual() > RETRY_RESIDUAL_IOD * template.iod:
         fit([p for per_yaw in cands for p in per_yaw[CANDIDATES:]])
+    best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
     if axis_rank and subn is not None and len(fitted) > 1:
         best = _rank_by_axis_fit(fitted, best, sub, subn, pts, tn)
     sim, res = refine_similarity(ref_points, pts, best[0], iterations=15, with_rotation=with_rotation, tree=tree,

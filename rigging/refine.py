@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rigging.kdtree import KDTree
-from rigging.geometry import SurfaceLocator, cross3, face_cross, unique_edges, vertex_normals
+from rigging.geometry import SurfaceLocator, face_cross, unique_edges, vertex_normals
 from rigging.rbf import RBFWarp
 
 #: Kernel widths (fraction of the IOD) of the successive rounds: coarse shape first, then detail.
@@ -469,10 +469,8 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         reg_pos = np.searchsorted(pkey, rrow * n + reg.indices)
         btb_pos = np.searchsorted(pkey, np.repeat(np.arange(n), np.diff(btb.indptr)) * n + btb.indices)
         diag_pos = reg_pos[on_diag]
-    rf0, rf1, rf2 = (np.ascontiguousarray(ref_f[:, k]) for k in range(3))
     for it, (alpha, beta) in enumerate(steps):
-        p0 = np.take(x, rf0, axis=0)
-        fn = cross3(np.take(x, rf1, axis=0) - p0, np.take(x, rf2, axis=0) - p0)  # geometry.face_cross
+        fn = face_cross(x, ref_f)
         nx = vf @ fn
         nx /= np.linalg.norm(nx, axis=1, keepdims=True) + 1e-30
         if planes is not None and (it < len(steps) - 1 or not exact_last):
