@@ -463,11 +463,15 @@ def _rank_by_axis_fit(fitted: list, best: tuple, sub: np.ndarray, subn: np.ndarr
 
 def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
                        *, depth_fn: DepthFn | None = None, with_rotation: bool = True,
-                       ref_normals: np.ndarray | None = None, axis_rank: bool = False) -> tuple[Similarity, dict]:
+                       ref_normals: np.ndarray | None = None, axis_rank: bool = False,
+                       polish_iterations: int = 15, normals: np.ndarray | None = None) -> tuple[Similarity, dict]:
     """The similarity target -> reference frame: face location by NCC, then trimmed ICP from each
     candidate placement; the candidate whose ICP fits best (residual over the reference IOD) wins
     (``axis_rank``: the best after a per-axis fit where close candidates disagree in scale,
-    :func:`_rank_by_axis_fit`, for a caller that fits :func:`fit_axis_scales` next).
+    :func:`_rank_by_axis_fit`, for a caller that fits :func:`fit_axis_scales` next); then
+    ``polish_iterations`` of ICP on all ``ref_points`` (0: the winner's fit on the 600-point
+    subsample as it is, for a caller whose next fit uses them all). ``normals``: the target's vertex
+    normals, if the caller has them.
 
     Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg`` and
     ``yaws_searched`` (1, or 3 with the turned searches).
@@ -479,7 +483,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
 
     used = used_vertices(faces, len(vertices))
     pts = vertices[used]
-    tn = vertex_normals(vertices, faces)[used]
+    tn = (vertex_normals(vertices, faces) if normals is None else normals)[used]
     tree = KDTree(pts)
     rng = np.random.default_rng(0)
     pick = rng.choice(len(ref_points), size=min(600, len(ref_points)), replace=False)
@@ -518,7 +522,9 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
     if axis_rank and subn is not None and len(fitted) > 1:
         best = _rank_by_axis_fit(fitted, best, sub, subn, pts, tn)
-    sim, res = refine_similarity(ref_points, pts, best[0], iterations=15, with_rotation=with_rotation, tree=tree,
-                                 ref_normals=ref_normals, target_normals=tn)
+    sim, res = best[0], best[1]
+    if polish_iterations > 0:
+        sim, res = refine_similarity(ref_points, pts, sim, iterations=polish_iterations, with_rotation=with_rotation,
+                                     tree=tree, ref_normals=ref_normals, target_normals=tn)
     return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation),
                  "yaws_searched": yaws}

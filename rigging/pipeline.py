@@ -103,6 +103,13 @@ EYE_ANCHOR_WEIGHT = 0.1
 #: with 20 iterations, on 720 more (15020-15039, 15200-15279): p90 3.06 -> 2.57, 2.95 -> 2.72,
 #: 3.37 -> 3.09 %, weight error -0.002 to -0.004 on each set.
 AXIS_SCALES = True
+#: With the per-axis fit, the similarity's last ICP on all REF_SAMPLES (15 iterations) is skipped:
+#: the per-axis fit, on the same samples, fits a rotation and the shift too, so it starts from the
+#: best candidate's ICP on the 600-point subsample instead. Measured on 240 fresh targets (seeds
+#: 15500-15539 x 6 variants each): mean FP error +0.001 and -0.005 %, the same p90 and max (+0.05,
+#: +0.01 %), weight error +0.0002 and 0, lip bleed the same (106 and 99 -> 94); about 28 ms saved at
+#: 12k. The report's ICP residual is then the per-axis fit's (the frame used).
+FRAME_POLISH_WITH_AXES = False
 
 #: Confidence below this adds a warning to the report.
 LOW_CONFIDENCE = 0.5
@@ -362,10 +369,13 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         fs = fs[:, ::-1]
         warnings.append("the mesh's triangles wind inward (their normals point into the head); they were "
                         "turned outward for rigging and are written as given")
+    vn_in = vertex_normals(v_in, fs)
     try:
         sim, finfo = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v_in, fs, depth_fn=depth_fn,
                                         with_rotation=not paper, ref_normals=rc.normals[rc.icp_vertices],
-                                        axis_rank=not paper and AXIS_SCALES)
+                                        axis_rank=not paper and AXIS_SCALES,
+                                        polish_iterations=15 if paper or not AXIS_SCALES or FRAME_POLISH_WITH_AXES else 0,
+                                        normals=vn_in)
     except ValueError as exc:
         raise EasyrigError(f"{src_name}: could not find a face in the mesh ({exc})") from None
     if finfo["rotation_deg"] > 25:
@@ -377,10 +387,13 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # Beyond the paper: the face's own proportions (rigging.frame.fit_axis_scales).
         vs = sim(v_in)
         used_f = used_vertices(fs, len(v_in))
-        turn, axis_scales, shift, _ = fit_axis_scales(ref.vertices[rc.icp_vertices], rc.normals[rc.icp_vertices],
-                                                   vs[used_f], vertex_normals(vs, fs)[used_f])
+        # The normals turned with the similarity (its scale is uniform).
+        turn, axis_scales, shift, axis_res = fit_axis_scales(ref.vertices[rc.icp_vertices], rc.normals[rc.icp_vertices],
+                                                             vs[used_f], vn_in[used_f] @ sim.rotation.T)
         sim = Similarity(sim.scale, turn @ sim.rotation, turn @ sim.translation)
         frame = ScaledFrame(sim, axis_scales, shift)
+        if np.isfinite(axis_res) and not FRAME_POLISH_WITH_AXES:
+            finfo["residual_iod"] = axis_res / rc.template.iod  # the frame used, on all REF_SAMPLES
     v = frame(v_in)  # target in the reference frame
     done("frame")
 
