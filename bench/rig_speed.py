@@ -8,7 +8,10 @@ Prints the best-of-N wall time of each stage (the report's ``timings_s``), the p
 the whole call, and a baseline measured in the same run: the time to write the mesh as OBJ and load it
 back (:func:`rigging.mesh.load_mesh`), so that a slower or busier machine shows as a larger baseline
 rather than as a slower pipeline. Targets (issue 3): total <= 0.5 s at 12k and <= 4 s at 200k.
-The first ``rig()`` call of the process also builds the reference caches; its time is printed apart.
+The first ``rig()`` call of the process also gets the reference's data (built, or read from the disk
+cache of :mod:`rigging.refcache`); its time is printed apart. A table of fresh ``easyrig rig``
+processes follows (``--no-cli`` skips it): the report's total there is the issue's figure as a user
+sees it, and the process wall clock adds Python's and the libraries' start.
 A second table gives each stage's best-of-N CPU (process) time, which a busy machine inflates less.
 A third (``--faces N``, default 5) times N faces (seeds ``--seed`` on) at each size: the median and
 the max of their best-of-N totals, and how many re-ran the refinement on FPs locked onto their own
@@ -84,6 +87,40 @@ def io_baseline(v: np.ndarray, f: np.ndarray, repeat: int) -> float:
     return best
 
 
+_CACHE_WORDS = {"built": "built, and stored", "disk": "read from disk", "memory": "already in memory"}
+
+
+def cli_table(meshes: dict, repeat: int) -> None:
+    """``easyrig rig MESH.obj -o OUT.glb --report R.json`` in a fresh process per run, as a user
+    runs it: the report's total (reading the mesh to writing the rig, the issue's figure) and the
+    process's wall clock (Python and the libraries starting too), best and median of ``repeat``
+    runs per size. The reference's data come from the disk cache (rigging.refcache), which the
+    in-process calls above have written."""
+    import json
+    import subprocess
+    import sys
+
+    print(f"fresh `easyrig rig` processes, {repeat} per size (report total; process wall clock):")
+    print(f"{'size':<6} {'best':>7} {'median':>7} {'wall':>7} {'reference':>10}")
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory() as d:
+        for name, (v, f) in meshes.items():
+            path = os.path.join(d, f"{name}.obj")
+            save_mesh(Mesh(v, f), path)
+            totals, walls, how = [], [], set()
+            for _ in range(repeat):
+                t = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "app.cli", "rig", path, "-o", os.path.join(d, "out.glb"),
+                                "--report", os.path.join(d, "r.json"), "-q"], check=True, env=env,
+                               stdout=subprocess.DEVNULL)
+                walls.append(time.perf_counter() - t)
+                rep = json.loads(Path(d, "r.json").read_text())
+                totals.append(rep["timings_s"]["total"])
+                how.add(rep.get("reference_cache", "?"))
+            print(f"{name:<6} {min(totals):>7.3f} {np.median(totals):>7.3f} {np.median(walls):>7.3f} "
+                  f"{'/'.join(sorted(how)):>10}", flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3)
@@ -92,11 +129,13 @@ def main(argv=None) -> int:
     ap.add_argument("--faces", type=int, default=5, help="faces timed at each size for the third table")
     ap.add_argument("--profile", choices=list(SIZES), help="cProfile one rig() call at this size instead")
     ap.add_argument("--top", type=int, default=30)
+    ap.add_argument("--no-cli", dest="cli", action="store_false",
+                    help="skip the table of fresh `easyrig rig` processes")
     args = ap.parse_args(argv)
     ref = default_reference()
     meshes = speed_meshes(ref, args.seed, args.sizes if not args.profile else [args.profile])
     t = time.perf_counter()
-    rig(Mesh(*meshes[next(iter(meshes))]), ref)
+    first_report = rig(Mesh(*meshes[next(iter(meshes))]), ref).report
     first = time.perf_counter() - t
     if args.profile:
         import cProfile
@@ -110,7 +149,8 @@ def main(argv=None) -> int:
         pstats.Stats(pr).sort_stats("cumulative").print_stats(args.top)
         pstats.Stats(pr).sort_stats("tottime").print_stats(args.top)
         return 0
-    print(f"first call (builds the reference caches): {first:.3f} s; then best of {args.repeat}:")
+    print(f"first call of the process (the reference's data {_CACHE_WORDS[first_report['reference_cache']]}): "
+          f"{first:.3f} s; then best of {args.repeat}:")
     print(f"{'size':<6} {'tris':>7} " + " ".join(f"{s:>9}" for s in STAGES) + f" {'cpu':>7} {'io base':>8} {'ratio':>6}")
     cpu_rows = []
     for name, (v, f) in meshes.items():
@@ -136,6 +176,8 @@ def main(argv=None) -> int:
     print(f"{'size':<6} {'tris':>7} " + " ".join(f"{s:>9}" for s in STAGES))
     for name, tris, row in cpu_rows:
         print(f"{name:<6} {tris:>7} " + " ".join(f"{row.get(s, 0.0):>9.3f}" for s in STAGES))
+    if args.cli:
+        cli_table(meshes, args.repeat)
     if args.faces > 1:
         seeds = range(args.seed, args.seed + args.faces)
         print(f"over {args.faces} faces (seeds {seeds.start}-{seeds.stop - 1}), best of {args.repeat} each:")

@@ -212,6 +212,15 @@ def locate_face(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
     return FaceLocation(cands[0][1], cands[0][0], template.iod / cands[0][1].scale, cands)
 
 
+def scale_templates(template: FaceTemplate) -> None:
+    """Scale ``template`` to every :data:`SEARCH_IOD_PX` size of the face search now (the cache
+    :func:`locate_face` fills as it goes; its search image is always SEARCH_PIXELS square)."""
+    n = SEARCH_PIXELS
+    engine = _MaskedNCC([np.zeros((n, n)), np.zeros((n, n))], np.zeros((n, n), dtype=bool))
+    for k in SEARCH_IOD_PX:
+        _scaled_template(template, float(k), engine)
+
+
 @dataclass
 class _ScaledTemplate:
     shape: tuple[int, int]  # template size in search-image pixels
@@ -424,7 +433,7 @@ def frontal_view_bounds(fp: np.ndarray, iod: float) -> tuple[tuple[float, float]
     return ((cx - half, cx + half), (cy - half, cy + half))
 
 
-__all__ = ["FaceTemplate", "make_template", "locate_face", "refine_similarity", "face_box", "fit_axis_scales",
+__all__ = ["FaceTemplate", "make_template", "locate_face", "scale_templates", "refine_similarity", "face_box", "fit_axis_scales",
            "ScaledFrame",
            "frontal_view_bounds", "DepthImage", "ndimage"]
 

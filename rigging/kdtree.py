@@ -31,6 +31,7 @@ class KDTree:
         if not np.isfinite(self.data).all():
             raise ValueError("KDTree: data must be finite, check for nan or inf values")
         self.n = len(self.data)
+        self._leafsize = int(leafsize)
         if _PyKDTree is not None and self.n:
             self._tree = _PyKDTree(self.data, leafsize=leafsize)
             self._py = True
@@ -39,6 +40,14 @@ class KDTree:
 
             self._tree = cKDTree(self.data, leafsize=leafsize)
             self._py = False
+
+    def __getstate__(self) -> dict:
+        # The compiled trees do not pickle; the points do, and a tree is rebuilt from them in a
+        # fraction of a millisecond per thousand points (a cached SurfaceLocator, rigging.refcache).
+        return {"data": self.data, "leafsize": self._leafsize}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["data"], leafsize=state["leafsize"])
 
     def query(self, x: np.ndarray, k: int = 1, *, distance_upper_bound: float = np.inf
               ) -> tuple[np.ndarray, np.ndarray]:

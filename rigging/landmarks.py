@@ -85,6 +85,32 @@ def _fit_pixel_warps(src_px: np.ndarray, tar_px: np.ndarray, *, smoothing: float
     return f, g, np.ones(len(src_px), bool)
 
 
+def _source_step(step, src: DepthImage, pixels_per_iod: float, cache: dict | None, images: dict):
+    """(filtered source image, its segmentation) of ``step``, from ``cache`` (by step and image
+    size) or computed (and put there); ``images``: filtered images by filter, shared by steps
+    that differ in their seeds only."""
+    key = (step.name, step.radius, step.seeds, step.min_separation, repr(step.params), src.shape)
+    if cache is not None and key in cache:
+        return cache[key]
+    ikey = (step.name, step.radius, repr(step.params))
+    simg = images.get(ikey)
+    if simg is None:
+        simg = images[ikey] = apply_descriptor(step, src.filled_depth(), pixels_per_iod)
+    sseg = watershed_seeds(simg, src.mask, seeds=step.seeds, min_distance_px=int(step.min_separation * pixels_per_iod),
+                           border_px=int(0.08 * pixels_per_iod))
+    if cache is not None:
+        cache[key] = (simg, sseg)
+    return simg, sseg
+
+
+def source_steps(src: DepthImage, pixels_per_iod: float, sequence: Sequence[DescriptorStep], cache: dict) -> None:
+    """Fill ``cache`` with the source side of every step of ``sequence`` (as :func:`find_landmarks`
+    does as it goes)."""
+    images: dict = {}
+    for step in sequence:
+        _source_step(step, src, pixels_per_iod, cache, images)
+
+
 def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
                    sequence: Sequence[DescriptorStep] = DEFAULT_SEQUENCE,
                    src_cache: dict | None = None, robust: bool = True, smoothing: float = 0.02,
@@ -104,7 +130,6 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
         Robust warp fits (similarity while few pairs, smoothed TPS, outlier rejection) or the
         paper's interpolating TPS.
     """
-    sfill = None  # the source's filled depth, only when a step is not in ``src_cache``
     tfill = tar.filled_depth()
     src_px = np.zeros((0, 2))
     tar_px = np.zeros((0, 2))
@@ -120,21 +145,8 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
             from rigging.pipeline import Cancelled
 
             raise Cancelled("rigging cancelled")
-        key = (step.name, step.radius, step.seeds, step.min_separation, repr(step.params), src.shape)
         ikey = (step.name, step.radius, repr(step.params))
-        if src_cache is not None and key in src_cache:
-            simg, sseg = src_cache[key]
-        else:
-            simg = src_images.get(ikey)
-            if simg is None:
-                if sfill is None:
-                    sfill = src.filled_depth()
-                simg = src_images[ikey] = apply_descriptor(step, sfill, pixels_per_iod)
-            sseg = watershed_seeds(simg, src.mask, seeds=step.seeds,
-                                   min_distance_px=int(step.min_separation * pixels_per_iod),
-                                   border_px=int(0.08 * pixels_per_iod))
-            if src_cache is not None:
-                src_cache[key] = (simg, sseg)
+        simg, sseg = _source_step(step, src, pixels_per_iod, src_cache, src_images)
         timg = tar_images.get(ikey)
         if timg is None:
             timg = tar_images[ikey] = apply_descriptor(step, tfill, pixels_per_iod,

@@ -25,14 +25,19 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from rigging import dense as dense_mod
+from rigging import refcache
 from rigging import weights as wmod
 from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
+from rigging.eyes import find_eye_rims, rim_anchors
+from rigging.features import lock_features, reference_line_offset
 from rigging.frame import (FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds,
-                           make_template)
+                           make_template, scale_templates)
 from rigging.geometry import SurfaceLocator, cross3, face_areas, face_normals, surface_samples, used_vertices, vertex_normals
-from rigging.landmarks import find_landmarks
+from rigging.kdtree import KDTree
+from rigging.landmarks import find_landmarks, source_steps
+from rigging.mesh import face_components
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
 from rigging.refine import MeshWarp, face_submesh, mesh_nicp, smooth_warp
 from rigging.reference import registration_rig
@@ -157,16 +162,41 @@ class _RefCache:
         self._sphere = None
 
     @functools.cached_property
+    def projector(self) -> dense_mod.ClosestProjector:
+        """Closest points on the reference (the dense registration's projection)."""
+        return dense_mod.closest_projector(self.ref.vertices, self.ref.faces)
+
+    def warm(self) -> None:
+        """Compute now what ``rig()`` would compute lazily from the reference alone: the lip line and
+        eye openings, the face template at every search scale, the source side of every step of
+        the default descriptor sequence, the closest-point index (so that the whole of it can be
+        stored, :mod:`rigging.refcache`)."""
+
+        _ = self.line_offset, self.eye_rims, self.projector
+        scale_templates(self.template)
+        source_steps(self.depth, self.pixels_per_iod, DEFAULT_SEQUENCE, self.descriptor_cache)
+
+    def state(self) -> dict:
+        """What :meth:`restore` needs (everything but the reference itself)."""
+        return {"rc": {k: v for k, v in self.__dict__.items() if k not in ("ref", "_sphere", "source")}}
+
+    @classmethod
+    def restore(cls, ref: Rig, state: dict) -> "_RefCache":
+        c = cls.__new__(cls)
+        c.__dict__.update(state["rc"])
+        c.ref = ref
+        c._sphere = None
+        return c
+
+    @functools.cached_property
     def line_offset(self) -> float | None:
         """The reference's own lip line height above its lip midline midpoint (IOD), or None."""
-        from rigging.features import reference_line_offset
 
         return reference_line_offset(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
 
     @functools.cached_property
     def eye_rims(self) -> dict:
         """The reference's own eye openings (:func:`rigging.eyes.find_eye_rims`)."""
-        from rigging.eyes import find_eye_rims
 
         return find_eye_rims(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
 
@@ -181,12 +211,42 @@ _CACHE: dict[tuple, _RefCache] = {}
 
 
 def _ref_cache(ref: Rig, depth_fn, image_size) -> _RefCache:
+    """The reference's :class:`_RefCache`: kept per process, and on disk between processes for the
+    built-in CPU rasteriser (:mod:`rigging.refcache`; a GPU ``depth_fn`` builds it each process)."""
     key = (id(ref), id(depth_fn), tuple(image_size))
     c = _CACHE.get(key)
     if c is None or c.ref is not ref:
         if len(_CACHE) > 4:
             _CACHE.clear()
-        c = _CACHE[key] = _RefCache(ref, depth_fn, tuple(image_size))
+        if depth_fn is None:
+            c = _disk_ref_cache(ref, tuple(image_size))
+        else:
+            c = _RefCache(ref, depth_fn, tuple(image_size))
+            c.source = "built"
+        _CACHE[key] = c
+    return c
+
+
+def _disk_ref_cache(ref: Rig, image_size: tuple[int, int]) -> _RefCache:
+
+    if refcache.cache_dir() is None:
+        c = _RefCache(ref, None, image_size)
+        c.source = "built"
+        return c
+    key = refcache.cache_key((ref.vertices, ref.faces, ref.fp_positions, ref.joints, ref.weights,
+                              np.asarray(ref.head_position, dtype=np.float64)), image_size)
+    state = refcache.load(key)
+    if state is not None:
+        try:
+            c = _RefCache.restore(ref, state)
+            c.source = "disk"
+            return c
+        except Exception as exc:  # noqa: BLE001 - a stale layout: build it again
+            log.info("reference cache unusable (%s); building it again", exc)
+    c = _RefCache(ref, None, image_size)
+    c.warm()
+    c.source = "built"
+    refcache.save(key, c.state())
     return c
 
 
@@ -231,7 +291,6 @@ def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
     if hasattr(target, "parts"):
         labels = np.asarray(target.parts(), dtype=np.int64)
     else:
-        from rigging.mesh import face_components
 
         labels = face_components(f, len(v))
     area = np.bincount(labels, weights=face_areas(v, f), minlength=labels.max() + 1)
@@ -354,6 +413,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     if image_size is None:
         image_size = PAPER_IMAGE_SIZE if paper else IMAGE_SIZE
     rc = _ref_cache(ref, depth_fn, image_size)
+    # How this call got the reference's data: "built" (and stored), "disk" or "memory" (an earlier call).
+    cache_from, rc.source = getattr(rc, "source", "memory"), "memory"
     iod = rc.iod
     if progress is not None:
         progress("frame", 0.0)
@@ -443,7 +504,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             vs = v[used_s]
             cand = used_s[((vs >= lo) & (vs <= hi)).all(1)]
             tp, tn = v[cand], tn_v[cand]
-        from rigging.kdtree import KDTree
 
         dd, _ = KDTree(approx).query(tp)
         near = dd < 0.1 * iod
@@ -465,7 +525,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                                 tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head), exact_last=False)
         eye_s, eye_t = np.zeros((0, 3)), np.zeros((0, 3))
         if EYE_ANCHOR_WEIGHT > 0:
-            from rigging.eyes import find_eye_rims, rim_anchors
 
             so_far = MeshWarp(fv, ff, xdef, cache=True)
             tar_rims = find_eye_rims(v, fs, so_far(ref.fp_positions), iod)
@@ -485,7 +544,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     if not paper:
         # FPs on sharp features locked onto the target's own features (rigging.features): mouth
         # corners at the ends of the lip crease (the lip halfway points follow), jaw points below them.
-        from rigging.features import lock_features
 
         fp_lock, locked = lock_features(v, fs, fp_snap, iod, info=feature_info, line_offset=rc.line_offset)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
@@ -520,7 +578,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     if projection == "spherical":
         tri, point, _ = rc.sphere.project(warped[idx])
     else:
-        tri, point = dense_mod.project_closest(dense_mod.closest_projector(ref.vertices, ref.faces), warped[idx])
+        tri, point = dense_mod.project_closest(rc.projector, warped[idx])
         if not paper and DENSE_COMPAT:
             # On the refined reference, in the target's frame: the point that matches each vertex
             # and its normal (rigging.dense.compatible_match), not the closest one across a slit.
@@ -584,6 +642,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "projection": projection,
         "eye_openings": int(n_eyes),
         "reanchored": bool(reanchor),
+        "reference_cache": cache_from,
     }
     debug = {"sim": frame, "landmarks": lm, "tdepth": tdepth, "warped": warped, "inside": inside, "fwd": fwd,
              "ref_cache": rc, "fp_ref_frame": fp_snap, "target_ref_frame": v, "skin_faces": fs}

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from rigging.rig import Rig
+from rigging.rigfile import read_rig
 
 #: Where the reference rig ships inside the package.
 REFERENCE_PATH = Path(__file__).resolve().parent / "data" / "reference.glb"
@@ -25,8 +26,6 @@ CREDIT = (
 
 @functools.lru_cache(maxsize=1)
 def _cached() -> Rig:
-    from rigging.rigfile import read_rig
-
     return read_rig(REFERENCE_PATH)
 
 

@@ -1,11 +1,23 @@
 """Shared test fixtures. Keep each one small and seeded."""
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
+
 import numpy as np
 import pytest
 import trimesh
 
 from rigging.rig import FP_NAMES, JOINT_NAMES, MAX_INFLUENCES, Rig
+
+# The reference's data on disk (rigging.refcache) go to a folder of this run, not the user's cache
+# (the command-line tests' processes inherit it); tests of the cache itself set their own.
+if "EASYRIG_REFERENCE_CACHE" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="easyrig-test-cache-")
+    os.environ["EASYRIG_REFERENCE_CACHE"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 
 
 def make_small_rig(seed: int = 0, *, subdivisions: int = 2) -> Rig:

@@ -54,3 +54,18 @@ def test_not_finite_points_are_refused_as_scipy_refuses_them(backend):
         kd.KDTree(pts).query(np.array([[np.nan, 0.5, 0.5]]))
     with pytest.raises(ValueError, match="finite"):
         kd.KDTree(np.vstack([pts, [[np.inf, 0, 0]]]))
+
+
+def test_pickles_as_its_points_and_answers_the_same(backend):
+    import pickle
+
+    rng = np.random.default_rng(8)
+    pts = rng.random((400, 3))
+    q = rng.random((50, 3))
+    tree = kd.KDTree(pts, leafsize=8)
+    back = pickle.loads(pickle.dumps(tree))
+    assert back.n == 400 and back._leafsize == 8
+    for k in (1, 3):
+        d0, i0 = tree.query(q, k=k)
+        d1, i1 = back.query(q, k=k)
+        assert np.array_equal(i0, i1) and np.array_equal(d0, d1)

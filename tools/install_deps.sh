@@ -32,6 +32,11 @@ fi
 
 echo "== pip install -e .[dev]"
 python3 -m pip install -q --disable-pip-version-check -e '.[dev]'
+# easyrig's own modules byte-compiled once: a Python set never to write bytecode
+# (PYTHONDONTWRITEBYTECODE, as on these machines) would compile them again in every command
+# (measured: `easyrig rig` imports in 0.49-0.54 s instead of 0.64-0.74 s). Python ignores a
+# compiled file once its source changes.
+python3 -m compileall -q rigging app tracking shaders >/dev/null
 
 CACHE="${EASYRIG_CACHE:-$HOME/.cache/easyrig}"
 if [ ! -f "$CACHE/node/node_modules/gltf-validator/package.json" ]; then

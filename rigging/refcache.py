@@ -1,0 +1,145 @@
+"""The reference's target-independent data, kept on disk between processes.
+
+``rig()`` needs, besides the reference itself, data that depend on the reference and the code
+only: its depth image and face template, the template scaled for the face search, the source side
+of every descriptor step (filtered image and watershed regions), its eye openings and lip line, a
+closest-point index of its surface (:class:`rigging.pipeline._RefCache`). Building them takes
+about 0.3 s on this project's 2-core machine, as long as rigging a 12k-triangle face, and a
+command-line run is a fresh process that would build them every time. So the first process
+writes them here and the next ones read them (about 20 ms).
+
+The file's name holds a key over everything they are computed from: the reference's arrays, the
+image size, the source of every module of :mod:`rigging` and the versions of numpy, scipy and
+scikit-image (k-d trees are stored as their points and built again). A change to any of those writes a new file (the oldest beyond
+:data:`KEEP_FILES` are removed); a file that cannot be read is ignored and written again.
+
+Location: ``$EASYRIG_REFERENCE_CACHE`` if set (``off``: no disk cache), else ``reference/`` in
+easyrig's cache folder (``$EASYRIG_CACHE``, default ``~/.cache/easyrig``, as for the tools' data). A
+folder that cannot be written only costs the time to build the data again.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import pickle
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: Environment variable naming the folder of these files ("off" or empty: no disk cache).
+CACHE_ENV = "EASYRIG_REFERENCE_CACHE"
+#: Bumped when the layout of the stored state changes.
+FORMAT = 1
+#: Cache files kept (the newest; several references or code versions side by side).
+KEEP_FILES = 4
+_PREFIX = "refcache-"
+
+
+def cache_dir() -> Path | None:
+    """The cache folder, or None when the disk cache is off."""
+    env = os.environ.get(CACHE_ENV)
+    if env is not None:
+        return None if env.strip().lower() in ("", "off", "0", "none") else Path(env).expanduser()
+    return Path(os.environ.get("EASYRIG_CACHE") or Path.home() / ".cache" / "easyrig") / "reference"
+
+
+_CODE_DIGEST: str | None = None
+
+
+def _code_digest() -> str:
+    """A digest of the source of every module of :mod:`rigging` and of the numerical libraries'
+    versions."""
+    global _CODE_DIGEST
+    if _CODE_DIGEST is None:
+        import scipy
+        import skimage
+
+        h = hashlib.sha256()
+        for mod in (np, scipy, skimage):
+            h.update(f"{mod.__name__} {mod.__version__};".encode())
+        for p in sorted(Path(__file__).parent.glob("*.py")):
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+        _CODE_DIGEST = h.hexdigest()
+    return _CODE_DIGEST
+
+
+def cache_key(arrays: tuple[np.ndarray, ...], image_size: tuple[int, int]) -> str:
+    """The key of the data computed from the reference ``arrays`` at ``image_size`` by this code."""
+    h = hashlib.sha256(f"easyrig refcache {FORMAT} {tuple(int(x) for x in image_size)};".encode())
+    h.update(_code_digest().encode())
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape};".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _path(folder: Path, key: str) -> Path:
+    return folder / f"{_PREFIX}{key[:32]}.pkl"
+
+
+def load(key: str) -> dict[str, Any] | None:
+    """The state stored under ``key``, or None (no cache, no file, or one that does not read)."""
+    folder = cache_dir()
+    if folder is None:
+        return None
+    path = _path(folder, key)
+    try:
+        with open(path, "rb") as fh:
+            state = pickle.load(fh)
+    except FileNotFoundError:
+        return None
+    except Exception as exc:  # noqa: BLE001 - a truncated or foreign file: build again
+        log.info("reference cache %s unreadable (%s); building it again", path, exc)
+        return None
+    if not isinstance(state, dict) or state.get("key") != key:
+        log.info("reference cache %s is not this reference's; building it again", path)
+        return None
+    return state
+
+
+def save(key: str, state: dict[str, Any]) -> Path | None:
+    """Store ``state`` under ``key`` (written whole, then renamed: a reader never sees half a file).
+    Returns the file, or None when the cache is off or the folder cannot be written."""
+    folder = cache_dir()
+    if folder is None:
+        return None
+    path = _path(folder, key)
+    tmp = None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=folder)
+        with os.fdopen(fd, "wb") as fh:
+            pickle.dump({**state, "key": key}, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as exc:
+        log.info("reference cache not written to %s (%s)", folder, exc)
+        return None
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+    _prune(folder, keep=path)
+    return path
+
+
+def _prune(folder: Path, keep: Path) -> None:
+    """Remove all but the :data:`KEEP_FILES` newest cache files (``keep`` always stays)."""
+    try:
+        files = sorted(folder.glob(f"{_PREFIX}*.pkl"), key=lambda p: p.stat().st_mtime, reverse=True)
+        for p in [f for f in files if f != keep][KEEP_FILES - 1:]:
+            p.unlink()
+    except OSError:
+        pass
+
+
+__all__ = ["CACHE_ENV", "cache_dir", "cache_key", "load", "save"]

@@ -1,0 +1,87 @@
+"""The reference's data on disk between processes (rigging.refcache): the same rigs, and a missing,
+broken or unwritable cache only costs the time to build the data again."""
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def sample_mesh():
+    from rigging.mesh import load_mesh
+    from rigging.reference import SAMPLE_PATH
+
+    return load_mesh(SAMPLE_PATH)
+
+
+def _fresh_rig(monkeypatch, mesh):
+    """rig() in a process that has not built the reference's data yet."""
+    import rigging.pipeline as P
+
+    monkeypatch.setattr(P, "_CACHE", {})
+    return P.rig(mesh)
+
+
+def test_disk_cache_gives_the_same_rig_and_survives_a_broken_file(tmp_path, monkeypatch, sample_mesh):
+    from rigging import refcache
+    from rigging.pipeline import rig
+
+    monkeypatch.setenv(refcache.CACHE_ENV, str(tmp_path))
+    built = _fresh_rig(monkeypatch, sample_mesh)
+    assert built.report["reference_cache"] == "built"
+    files = list(tmp_path.glob("refcache-*.pkl"))
+    assert len(files) == 1
+    assert rig(sample_mesh).report["reference_cache"] == "memory"
+
+    read = _fresh_rig(monkeypatch, sample_mesh)
+    assert read.report["reference_cache"] == "disk"
+    for a, b in ((built.rig.weights, read.rig.weights), (built.rig.joints, read.rig.joints),
+                 (built.rig.fp_positions, read.rig.fp_positions)):
+        np.testing.assert_array_equal(a, b)
+
+    files[0].write_bytes(b"not a pickle")
+    again = _fresh_rig(monkeypatch, sample_mesh)
+    assert again.report["reference_cache"] == "built"
+    np.testing.assert_array_equal(again.rig.weights, built.rig.weights)
+    with open(files[0], "rb") as fh:
+        assert isinstance(pickle.load(fh), dict)  # written again, whole
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_cache_off_or_unwritable_still_rigs(tmp_path, monkeypatch, sample_mesh):
+    from rigging import refcache
+
+    monkeypatch.setenv(refcache.CACHE_ENV, "off")
+    assert refcache.cache_dir() is None
+    assert _fresh_rig(monkeypatch, sample_mesh).report["reference_cache"] == "built"
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    monkeypatch.setenv(refcache.CACHE_ENV, str(blocker / "cache"))  # a folder inside a file
+    r = _fresh_rig(monkeypatch, sample_mesh)
+    assert r.report["reference_cache"] == "built"
+    assert np.isfinite(r.rig.fp_positions).all()
+
+
+def test_cache_key_follows_the_reference_and_the_image_size():
+    from rigging.refcache import cache_key
+
+    v = np.arange(12.0).reshape(4, 3)
+    f = np.array([[0, 1, 2], [1, 2, 3]])
+    k = cache_key((v, f), (192, 192))
+    assert k == cache_key((v.copy(), f.copy()), (192, 192))
+    assert k != cache_key((v, f), (256, 256))
+    v2 = v.copy()
+    v2[3, 2] += 1e-12
+    assert k != cache_key((v2, f), (192, 192))
+    assert k != cache_key((v, f[::-1]), (192, 192))
+
+
+def test_default_location_is_in_easyrigs_cache(monkeypatch, tmp_path):
+    from rigging import refcache
+
+    monkeypatch.delenv(refcache.CACHE_ENV, raising=False)
+    monkeypatch.setenv("EASYRIG_CACHE", str(tmp_path))
+    assert refcache.cache_dir() == tmp_path / "reference"
