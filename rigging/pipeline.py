@@ -157,9 +157,13 @@ class _RefCache:
         self.depth = render_depth(v, f, self.bounds, image_size, depth_fn=depth_fn)
         self.pixels_per_iod = self.iod / self.depth.pixel_size
         self.descriptor_cache: dict = {}
-        self.locator = SurfaceLocator(v, f)
         self.dense = ref.dense_weights()
         self._sphere = None
+
+    @functools.cached_property
+    def locator(self) -> SurfaceLocator:
+        """Closest points on the reference, exact (the benchmark's; rig() uses :attr:`projector`)."""
+        return SurfaceLocator(self.ref.vertices, self.ref.faces)
 
     @functools.cached_property
     def projector(self) -> dense_mod.ClosestProjector:
@@ -178,7 +182,8 @@ class _RefCache:
 
     def state(self) -> dict:
         """What :meth:`restore` needs (everything but the reference itself)."""
-        return {"rc": {k: v for k, v in self.__dict__.items() if k not in ("ref", "_sphere", "source")}}
+        skip = ("ref", "_sphere", "source", "locator", "dense")  # the last two are quicker to make again
+        return {"rc": {k: v for k, v in self.__dict__.items() if k not in skip}}
 
     @classmethod
     def restore(cls, ref: Rig, state: dict) -> "_RefCache":
@@ -186,6 +191,7 @@ class _RefCache:
         c.__dict__.update(state["rc"])
         c.ref = ref
         c._sphere = None
+        c.dense = ref.dense_weights()
         return c
 
     @functools.cached_property
