@@ -19,8 +19,11 @@ os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+from app.cliutil import tune_allocator
 from app.commands import COMMANDS
 from rigging.errors import EasyrigError
+
+tune_allocator()
 
 #: Exit status for bad input (DESIGN.md).
 EXIT_BAD_INPUT = 2

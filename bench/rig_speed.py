@@ -32,8 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
+from app.cliutil import tune_allocator
 from rigging.mesh import Mesh, load_mesh, save_mesh
 from rigging.pipeline import default_reference, rig
+
+tune_allocator()  # as the command line does (app/cli.py)
 
 STAGES = ("frame", "depth", "landmarks", "refine", "fps", "dense", "weights", "total")
 SIZES = {"1k": 1000, "12k": 12000, "50k": 50000, "200k": 200000, "2M": 2000000}
