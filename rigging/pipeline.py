@@ -256,6 +256,18 @@ def _disk_ref_cache(ref: Rig, image_size: tuple[int, int]) -> _RefCache:
     return c
 
 
+def prepare_reference(reference: Rig | None = None) -> dict[str, str]:
+    """Get the reference's data for both methods now (built and stored on disk, or read from it,
+    :mod:`rigging.refcache`), so that the first ``rig()`` of a later process finds them: method ->
+    how ("built", "disk" or "memory")."""
+    ref = registration_rig(reference or _shared_default_reference())
+    out = {}
+    for method, size in (("full", IMAGE_SIZE), ("paper", PAPER_IMAGE_SIZE)):
+        c = _ref_cache(ref, None, size)
+        out[method], c.source = getattr(c, "source", "memory"), "memory"
+    return out
+
+
 def default_reference() -> Rig:
     """The built-in reference rig (:mod:`rigging.reference`)."""
     from rigging.reference import load_reference

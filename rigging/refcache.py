@@ -15,7 +15,8 @@ scikit-image (k-d trees are stored as their points and built again). A change to
 
 Location: ``$EASYRIG_REFERENCE_CACHE`` if set (``off``: no disk cache), else ``reference/`` in
 easyrig's cache folder (``$EASYRIG_CACHE``, default ``~/.cache/easyrig``, as for the tools' data). A
-folder that cannot be written only costs the time to build the data again.
+folder that cannot be written only costs the time to build the data again. ``python -m
+rigging.refcache`` prepares the built-in reference's (the install step runs it).
 """
 from __future__ import annotations
 
@@ -143,3 +144,14 @@ def _prune(folder: Path, keep: Path) -> None:
 
 
 __all__ = ["CACHE_ENV", "cache_dir", "cache_key", "load", "save"]
+
+
+if __name__ == "__main__":  # python -m rigging.refcache: prepare the built-in reference's data
+    import time
+
+    from rigging.pipeline import prepare_reference
+
+    t = time.perf_counter()
+    how = prepare_reference()
+    print(f"reference data in {cache_dir()}: " + ", ".join(f"{m} {h}" for m, h in how.items())
+          + f" ({time.perf_counter() - t:.1f} s)")

@@ -85,3 +85,15 @@ def test_default_location_is_in_easyrigs_cache(monkeypatch, tmp_path):
     monkeypatch.delenv(refcache.CACHE_ENV, raising=False)
     monkeypatch.setenv("EASYRIG_CACHE", str(tmp_path))
     assert refcache.cache_dir() == tmp_path / "reference"
+
+
+def test_prepare_reference_stores_both_methods(tmp_path, monkeypatch):
+    import rigging.pipeline as P
+    from rigging import refcache
+
+    monkeypatch.setenv(refcache.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(P, "_CACHE", {})
+    assert P.prepare_reference() == {"full": "built", "paper": "built"}
+    assert len(list(tmp_path.glob("refcache-*.pkl"))) == 2
+    monkeypatch.setattr(P, "_CACHE", {})
+    assert P.prepare_reference() == {"full": "disk", "paper": "disk"}

@@ -37,6 +37,8 @@ python3 -m pip install -q --disable-pip-version-check -e '.[dev]'
 # (measured: `easyrig rig` imports in 0.49-0.54 s instead of 0.64-0.74 s). Python ignores a
 # compiled file once its source changes.
 python3 -m compileall -q rigging app tracking shaders >/dev/null
+echo "== the reference's data (rigging/refcache.py)"
+python3 -m rigging.refcache
 
 CACHE="${EASYRIG_CACHE:-$HOME/.cache/easyrig}"
 if [ ! -f "$CACHE/node/node_modules/gltf-validator/package.json" ]; then
