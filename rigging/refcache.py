@@ -46,7 +46,13 @@ def cache_dir() -> Path | None:
     env = os.environ.get(CACHE_ENV)
     if env is not None:
         return None if env.strip().lower() in ("", "off", "0", "none") else Path(env).expanduser()
-    return Path(os.environ.get("EASYRIG_CACHE") or Path.home() / ".cache" / "easyrig") / "reference"
+    root = os.environ.get("EASYRIG_CACHE")
+    if not root:
+        try:
+            root = Path.home() / ".cache" / "easyrig"
+        except (RuntimeError, KeyError):  # no home folder to be found: no disk cache
+            return None
+    return Path(root) / "reference"
 
 
 _CODE_DIGEST: str | None = None
