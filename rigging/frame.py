@@ -433,9 +433,8 @@ def frontal_view_bounds(fp: np.ndarray, iod: float) -> tuple[tuple[float, float]
     return ((cx - half, cx + half), (cy - half, cy + half))
 
 
-__all__ = ["FaceTemplate", "make_template", "locate_face", "scale_templates", "refine_similarity", "face_box", "fit_axis_scales",
-           "ScaledFrame",
-           "frontal_view_bounds", "DepthImage", "ndimage"]
+__all__ = ["FaceTemplate", "make_template", "locate_face", "scale_templates", "refine_similarity", "face_box",
+           "fit_axis_scales", "ScaledFrame", "frontal_view_bounds", "DepthImage", "ndimage"]
 
 
 #: With ``axis_rank``, candidate frames fitting within this factor of the best ICP residual whose

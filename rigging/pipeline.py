@@ -175,7 +175,6 @@ class _RefCache:
         eye openings, the face template at every search scale, the source side of every step of
         the default descriptor sequence, the closest-point index (so that the whole of it can be
         stored, :mod:`rigging.refcache`)."""
-
         _ = self.line_offset, self.eye_rims, self.projector
         scale_templates(self.template)
         source_steps(self.depth, self.pixels_per_iod, DEFAULT_SEQUENCE, self.descriptor_cache)
@@ -197,13 +196,11 @@ class _RefCache:
     @functools.cached_property
     def line_offset(self) -> float | None:
         """The reference's own lip line height above its lip midline midpoint (IOD), or None."""
-
         return reference_line_offset(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
 
     @functools.cached_property
     def eye_rims(self) -> dict:
         """The reference's own eye openings (:func:`rigging.eyes.find_eye_rims`)."""
-
         return find_eye_rims(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
 
     @property
@@ -234,7 +231,7 @@ def _ref_cache(ref: Rig, depth_fn, image_size) -> _RefCache:
 
 
 def _disk_ref_cache(ref: Rig, image_size: tuple[int, int]) -> _RefCache:
-
+    """The :class:`_RefCache` read from disk, or built (everything computed now) and stored."""
     if refcache.cache_dir() is None:
         c = _RefCache(ref, None, image_size)
         c.source = "built"
@@ -309,7 +306,6 @@ def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
     if hasattr(target, "parts"):
         labels = np.asarray(target.parts(), dtype=np.int64)
     else:
-
         labels = face_components(f, len(v))
     area = np.bincount(labels, weights=face_areas(v, f), minlength=labels.max() + 1)
     skin = area >= SKIN_AREA_SHARE * area.max()
@@ -449,12 +445,12 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         warnings.append("the mesh's triangles wind inward (their normals point into the head); they were "
                         "turned outward for rigging and are written as given")
     vn_in = vertex_normals(v_in, fs)
+    axis_fit = not paper and AXIS_SCALES
     try:
         sim, finfo = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v_in, fs, depth_fn=depth_fn,
                                         with_rotation=not paper, ref_normals=rc.normals[rc.icp_vertices],
-                                        axis_rank=not paper and AXIS_SCALES,
-                                        polish_iterations=15 if paper or not AXIS_SCALES or FRAME_POLISH_WITH_AXES else 0,
-                                        normals=vn_in)
+                                        axis_rank=not paper and AXIS_SCALES, normals=vn_in,
+                                        polish_iterations=0 if axis_fit and not FRAME_POLISH_WITH_AXES else 15)
     except ValueError as exc:
         raise EasyrigError(f"{src_name}: could not find a face in the mesh ({exc})") from None
     if finfo["rotation_deg"] > 25:
@@ -462,7 +458,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                         "frontal, check the result (easyrig expects the face to look toward +Z)")
     frame = sim
     axis_scales = np.ones(3)
-    if not paper and AXIS_SCALES:
+    if axis_fit:
         # Beyond the paper: the face's own proportions (rigging.frame.fit_axis_scales).
         vs = sim(v_in)
         used_f = used_vertices(fs, len(v_in))
@@ -522,7 +518,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             vs = v[used_s]
             cand = used_s[((vs >= lo) & (vs <= hi)).all(1)]
             tp, tn = v[cand], tn_v[cand]
-
         dd, _ = KDTree(approx).query(tp)
         near = dd < 0.1 * iod
         tp, tn = tp[near], tn[near]
@@ -543,7 +538,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                                 tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head), exact_last=False)
         eye_s, eye_t = np.zeros((0, 3)), np.zeros((0, 3))
         if EYE_ANCHOR_WEIGHT > 0:
-
             so_far = MeshWarp(fv, ff, xdef, cache=True)
             tar_rims = find_eye_rims(v, fs, so_far(ref.fp_positions), iod)
             n_eyes = sum(r is not None for r in tar_rims.values())
@@ -562,7 +556,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     if not paper:
         # FPs on sharp features locked onto the target's own features (rigging.features): mouth
         # corners at the ends of the lip crease (the lip halfway points follow), jaw points below them.
-
         fp_lock, locked = lock_features(v, fs, fp_snap, iod, info=feature_info, line_offset=rc.line_offset)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         if len(moved):

@@ -10,8 +10,9 @@ writes them here and the next ones read them (about 20 ms).
 
 The file's name holds a key over everything they are computed from: the reference's arrays, the
 image size, the source of every module of :mod:`rigging` and the versions of numpy, scipy and
-scikit-image (k-d trees are stored as their points and built again). A change to any of those writes a new file (the oldest beyond
-:data:`KEEP_FILES` are removed); a file that cannot be read is ignored and written again.
+scikit-image (k-d trees are stored as their points and built again). A change to any of those
+writes a new file (the oldest beyond :data:`KEEP_FILES` are removed); a file that cannot be read is
+ignored and written again.
 
 Location: ``$EASYRIG_REFERENCE_CACHE`` if set (``off``: no disk cache), else ``reference/`` in
 easyrig's cache folder (``$EASYRIG_CACHE``, default ``~/.cache/easyrig``, as for the tools' data). A
