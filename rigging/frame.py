@@ -445,6 +445,16 @@ __all__ = ["FaceTemplate", "make_template", "locate_face", "scale_templates", "r
 #: similarity, residual 0.033 against 0.040 for the one at 1.03, whose per-axis fit reaches 0.016
 #: against 0.023).
 AXIS_RANK_RESIDUAL = 1.5
+#: Each candidate placement's ICP (on the 600-point subsample): FIT_ITERATIONS, except that one
+#: whose residual after FIT_FIRST_ITERATIONS is over FIT_KEEP_FACTOR times the best so far stops
+#: there (the winners fit to 0.01-0.06 IOD, the others 0.1-0.25; over AXIS_RANK_RESIDUAL times the
+#: best, they are never chosen). Measured on 240 fresh targets (seeds 15500-15539 x 6 variants) and
+#: 30 turned 20 degrees (15600-15614 x base, face mask): the same FP errors, weight errors and lip
+#: bleed to the digits printed; 12k, interleaved over seeds 1000-1007: 0.99 of the time (0.95-1.01
+#: per face), more where the turned or the other placements are searched.
+FIT_ITERATIONS = 10
+FIT_FIRST_ITERATIONS = 4
+FIT_KEEP_FACTOR = 2.0
 AXIS_RANK_SCALE_GAP = 0.08
 AXIS_RANK_ITERATIONS = 20
 
@@ -509,9 +519,18 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     fitted: list = []  # (similarity, residual, NCC score) of every placement fitted
 
     def fit(batch: list) -> None:
-        for score, init in batch:
-            sim, res = refine_similarity(sub, pts, init, iterations=10, with_rotation=with_rotation, tree=tree,
-                                         ref_normals=subn, target_normals=tn)
+        # Every placement gets FIT_FIRST_ITERATIONS; only those then within FIT_KEEP_FACTOR of the
+        # best residual yet get the rest of FIT_ITERATIONS.
+        first = [(refine_similarity(sub, pts, init, iterations=FIT_FIRST_ITERATIONS, with_rotation=with_rotation,
+                                    tree=tree, ref_normals=subn, target_normals=tn), score) for score, init in batch]
+        if not first:
+            return
+        bar = FIT_KEEP_FACTOR * min([r for (_, r), _ in first] + [c[1] for c in fitted])
+        for (sim, res), score in first:
+            if res <= bar and FIT_ITERATIONS > FIT_FIRST_ITERATIONS:
+                sim, res = refine_similarity(sub, pts, sim, iterations=FIT_ITERATIONS - FIT_FIRST_ITERATIONS,
+                                             with_rotation=with_rotation, tree=tree, ref_normals=subn,
+                                             target_normals=tn)
             fitted.append((sim, res, score))
 
     def best_residual() -> float:
