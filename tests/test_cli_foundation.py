@@ -77,3 +77,15 @@ def test_pose_missing_rig_and_folder(tmp_path):
     assert res.returncode == 2 and "nope.glb" in res.stderr
     res = run_cli("reference", "-o", str(tmp_path / "no" / "such" / "ref.glb"))
     assert res.returncode == 2 and "does not exist" in res.stderr
+
+
+def test_allocator_setting_takes_on_glibc_and_can_be_left_off(monkeypatch):
+    import platform
+
+    from app.cliutil import tune_allocator
+
+    monkeypatch.setenv("EASYRIG_MALLOC_TUNING", "0")
+    assert tune_allocator() is False
+    monkeypatch.delenv("EASYRIG_MALLOC_TUNING")
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert tune_allocator() is True
