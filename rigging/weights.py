@@ -91,8 +91,13 @@ LIP_LOWER_MARGIN_IOD = 0.1
 #: Where the geodesics do not decide, a vertex up to this far (IOD) beyond the lip line's ends takes
 #: the lip on its side of the line (the line held flat past its ends). Measured on 156 dev targets
 #: (12 seeds x 13 variants): lip bleed 315 -> 187 vertices; letting the line overrule the geodesics
-#: everywhere gave 1033 (inner lip surfaces cross the frontal line).
-LIP_LINE_PAD_IOD = 0.08
+#: everywhere gave 1033 (inner lip surfaces cross the frontal line). 0.08 -> 0.05 on 720 fresh
+#: targets (seeds 15500-15539, 15700-15739 and the bench's 12000-12039, 6 variants each): lip bleed
+#: 85 -> 83 and 98 -> 96 on the third and fourth sets (seed15717's base and bust: a cheek vertex
+#: 0.06 IOD past the mouth corner, on the held line, put on the lower lip; its truth is 0.25 upper
+#: lip), unchanged on the others (106, 94, 186); FP errors the same, weight errors -0.0001 or the
+#: same.
+LIP_LINE_PAD_IOD = 0.05
 #: Within the lip line's span (and its pad), the geodesics put a vertex on the upper lip only when
 #: it is nearer the upper lip's FPs by this much (IOD; elsewhere :data:`LIP_UPPER_MARGIN_IOD`):
 #: past the corners, where both lips are about equally far, the line's side decides. Measured on
