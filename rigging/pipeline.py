@@ -236,9 +236,13 @@ def _disk_ref_cache(ref: Rig, image_size: tuple[int, int]) -> _RefCache:
         c = _RefCache(ref, None, image_size)
         c.source = "built"
         return c
-    key = refcache.cache_key((ref.vertices, ref.faces, ref.fp_positions, ref.joints, ref.weights,
-                              np.asarray(ref.head_position, dtype=np.float64)), image_size)
-    state = refcache.load(key)
+    try:
+        key = refcache.cache_key((ref.vertices, ref.faces, ref.fp_positions, ref.joints, ref.weights,
+                                  np.asarray(ref.head_position, dtype=np.float64)), image_size)
+        state = refcache.load(key)
+    except Exception as exc:  # noqa: BLE001 - rigging's source unreadable: no disk cache
+        log.info("reference cache unavailable (%s)", exc)
+        key, state = None, None
     if state is not None:
         try:
             c = _RefCache.restore(ref, state)
@@ -249,7 +253,8 @@ def _disk_ref_cache(ref: Rig, image_size: tuple[int, int]) -> _RefCache:
     c = _RefCache(ref, None, image_size)
     c.warm()
     c.source = "built"
-    refcache.save(key, c.state())
+    if key is not None:
+        refcache.save(key, c.state())
     return c
 
 

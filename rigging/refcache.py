@@ -127,7 +127,7 @@ def save(key: str, state: dict[str, Any]) -> Path | None:
             pickle.dump({**state, "key": key}, fh, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, path)
         tmp = None
-    except OSError as exc:
+    except Exception as exc:  # noqa: BLE001 - a folder not writable, a disk full: build it next time
         log.info("reference cache not written to %s (%s)", folder, exc)
         return None
     finally:

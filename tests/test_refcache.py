@@ -97,3 +97,12 @@ def test_prepare_reference_stores_both_methods(tmp_path, monkeypatch):
     assert len(list(tmp_path.glob("refcache-*.pkl"))) == 2
     monkeypatch.setattr(P, "_CACHE", {})
     assert P.prepare_reference() == {"full": "disk", "paper": "disk"}
+
+
+def test_a_state_that_does_not_pickle_is_not_written(tmp_path, monkeypatch):
+    from rigging import refcache
+
+    monkeypatch.setenv(refcache.CACHE_ENV, str(tmp_path))
+    assert refcache.save("k" * 64, {"rc": {"f": lambda: None}}) is None  # lambdas do not pickle
+    assert not list(tmp_path.iterdir())
+    assert refcache.load("k" * 64) is None
