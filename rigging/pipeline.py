@@ -5,7 +5,8 @@ Stages (each reported to ``progress(stage, fraction)`` and timed in the report):
 ``frame``      similarity target -> reference frame without landmarks (:mod:`rigging.frame`)
 ``depth``      frontal depth images of both in that frame (:mod:`rigging.depth`)
 ``landmarks``  the watershed descriptor sequence (:mod:`rigging.landmarks`)
-``refine``     (full method) dense non-rigid ICP of the reference face (:mod:`rigging.refine`)
+``refine``     (full method) dense non-rigid ICP of the reference face (:mod:`rigging.refine`), the
+               mouth's and jaw's FPs locked onto the target's features (:mod:`rigging.features`)
 ``fps``        FP transfer by the final warp, snapped to the target surface (paper 5.2)
 ``dense``      crop, warp, project onto the source (paper 6.1, :mod:`rigging.dense`)
 ``weights``    IDW, lip conflicts, blend into ``head``, rigid parts (paper 6.2, :mod:`rigging.weights`)
@@ -74,11 +75,23 @@ FACE_RADIUS_IOD = 0.75
 REF_SAMPLES = 1500
 TARGET_SAMPLES = 2500
 
-#: When a locked FP (rigging.features) moved more than this (fraction of the IOD) from where the
-#: refinement put it, the refinement runs again with the locked FPs as anchors ...
+#: The mouth's and jaw's FPs are locked onto the target's features (rigging.features) after this
+#: many rounds of the refinement (of REFINE_SCHEDULE's first eight, before the eye rims) ...
+LOCK_AFTER_ROUNDS = 6
+#: ... and when a locked FP lies more than this (fraction of the IOD) from where the refinement put
+#: it, the rest of the refinement has the locked FPs as anchors ...
 REANCHOR_IOD = 0.04
 #: ... on this schedule ((stiffness, anchor weight, rounds) as rigging.refine.NICP_SCHEDULE), from
-#: where the refinement ended (the stiffness still measures the deformation from the rest shape).
+#: where the refinement got to (the stiffness still measures the deformation from the rest shape).
+#: Locking after 6 rounds instead of after all 10 (and running this schedule then instead of after
+#: the other 4): 16 rounds instead of 20 where it re-anchors (most generated faces). Measured on 480
+#: fresh targets (seeds 15500-15539 and the bench's 12000-12039, 6 variants each): FP median 2.21
+#: -> 2.22 %, 1.71 -> 1.74 % and 1.86 -> 1.86 %, p90 3.07 -> 3.05 %, 2.44 -> 2.44 % and 2.93 ->
+#: 2.94 %, paired mean +0.002 % on each set; weight error +0.0002, 0 and +0.0001; lip bleed 106 ->
+#: 107, 94 -> 92, 186 -> 185; deformation ratio (four units) 1.245 -> 1.243, 1.232 -> 1.223. 12k,
+#: interleaved, seeds 1001, 1002, 1005, 1007-1009: 0.92 of the time (0.91-0.98 per face). After 4
+#: rounds: paired mean FP +0.020 and +0.013 %, max 3.69 -> 3.76 % (0.80 of the time where it
+#: re-anchors). Before that (locking after the 10 rounds):
 #: Measured against three rounds per stiffness from the rest shape (15 rounds, as before): on 120
 #: fresh targets (seeds 11040-11059 x 6 variants) FP p90 3.68 -> 3.60 %, max 4.89 -> 4.83 %
 #: (median 2.39 both), weight error 0.0562 -> 0.0550, deformation ratio (four units) 1.310 ->
@@ -493,6 +506,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     # --- warps -------------------------------------------------------------------------------
     tloc = SurfaceLocator(v, fs)
     used_s = used_vertices(fs, len(v))
+    feature_info: dict = {}
+    moved, locked_pos, reanchor = np.zeros(0, dtype=np.int64), np.zeros((0, 3)), False
     n_eyes = 0
     if paper:
         if n_land >= 4:
@@ -539,47 +554,49 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         k_last = REFINE_SCHEDULE[-1][2]
         steps = [(a, b) for a, b, k in REFINE_SCHEDULE for _ in range(k)]
         head, tail = steps[:-k_last], steps[-k_last:]
+        # The mouth's and jaw's FPs locked onto the target's own features (rigging.features: mouth
+        # corners at the ends of the lip crease, the lip halfway points following, jaw points below
+        # them) after the first LOCK_AFTER_ROUNDS rounds. Where they land far from where the
+        # refinement put them, the dense registration missed that region too: the rest of the
+        # refinement is the anchored one (ANCHORED_SCHEDULE, the locked FPs and the eye rims as
+        # anchors), so that the weights follow the features as the FPs do.
+        k_lock = min(LOCK_AFTER_ROUNDS, len(head))
         xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
-                                tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head), exact_last=False)
+                                tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[:k_lock]),
+                                exact_last=False)
+        fp_est = tloc.query(MeshWarp(fv, ff, xdef, cache=True)(ref.fp_positions))[0]
+        fp_lock, locked = lock_features(v, fs, fp_est, iod, info=feature_info, line_offset=rc.line_offset)
+        moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
+        locked_pos = tloc.query(fp_lock[moved])[0] if len(moved) else np.zeros((0, 3))
+        reanchor = bool(len(moved)) and np.linalg.norm(locked_pos - fp_est[moved], axis=1).max() > REANCHOR_IOD * iod
+        if not reanchor and k_lock < len(head):
+            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
+                                    tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[k_lock:]),
+                                    exact_last=False, start=xdef)
         eye_s, eye_t = np.zeros((0, 3)), np.zeros((0, 3))
         if EYE_ANCHOR_WEIGHT > 0:
             so_far = MeshWarp(fv, ff, xdef, cache=True)
             tar_rims = find_eye_rims(v, fs, so_far(ref.fp_positions), iod)
             n_eyes = sum(r is not None for r in tar_rims.values())
             eye_s, eye_t = rim_anchors(rc.eye_rims, tar_rims, so_far)
-        xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, eye_s, eye_t, iod, tar_vertex_normals=tn_v,
-                                start=xdef, schedule=tuple((a, EYE_ANCHOR_WEIGHT if len(eye_s) else b, 1)
-                                                           for a, b in tail))
+        if reanchor:
+            a_w = ANCHORED_SCHEDULE[0][1]
+            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[moved], eye_s]),
+                                    np.vstack([locked_pos, eye_t]), iod, tar_vertex_normals=tn_v,
+                                    schedule=ANCHORED_SCHEDULE, start=xdef,
+                                    anchor_weights=_anchor_shares(len(moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w))
+        else:
+            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, eye_s, eye_t, iod, tar_vertex_normals=tn_v,
+                                    start=xdef, schedule=tuple((a, EYE_ANCHOR_WEIGHT if len(eye_s) else b, 1)
+                                                               for a, b in tail))
         fwd, inv = _refined_warps(fv, ff, xdef, iod)
         done("refine")
 
     # --- FPs -----------------------------------------------------------------------------------
     fp_w = fwd(ref.fp_positions)
     fp_snap, _, _, snap_d = tloc.query(fp_w)
-    feature_info: dict = {}
-    reanchor = False
-    if not paper:
-        # FPs on sharp features locked onto the target's own features (rigging.features): mouth
-        # corners at the ends of the lip crease (the lip halfway points follow), jaw points below them.
-        fp_lock, locked = lock_features(v, fs, fp_snap, iod, info=feature_info, line_offset=rc.line_offset)
-        moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
-        if len(moved):
-            before = fp_snap[moved].copy()
-            fp_snap[moved] = tloc.query(fp_lock[moved])[0]
-            # A feature (the lip line) far from where the registration put it: the dense
-            # registration missed that region too, so refine again with the locked FPs as anchors,
-            # so that the weights follow the features as the FPs do.
-            reanchor = np.linalg.norm(fp_snap[moved] - before, axis=1).max() > REANCHOR_IOD * iod
-        if reanchor:
-            a_w = ANCHORED_SCHEDULE[0][1]
-            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[moved], eye_s]),
-                                    np.vstack([fp_snap[moved], eye_t]), iod, tar_vertex_normals=tn_v,
-                                    schedule=ANCHORED_SCHEDULE, start=xdef,
-                                    anchor_weights=_anchor_shares(len(moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w))
-            fwd, inv = _refined_warps(fv, ff, xdef, iod)
-            locked_pos = fp_snap[moved]
-            fp_snap = tloc.query(fwd(ref.fp_positions))[0]
-            fp_snap[moved] = locked_pos
+    if not paper and len(moved):
+        fp_snap[moved] = locked_pos
     done("fps")
 
     # --- dense -------------------------------------------------------------------------------
