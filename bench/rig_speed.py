@@ -105,7 +105,6 @@ def cli_table(meshes: dict, repeat: int) -> None:
 
     print(f"fresh `easyrig rig` processes, {repeat} per size (report total; process wall clock):")
     print(f"{'size':<6} {'best':>7} {'median':>7} {'wall':>7} {'reference':>10}")
-    env = dict(os.environ)
     with tempfile.TemporaryDirectory() as d:
         for name, (v, f) in meshes.items():
             path = os.path.join(d, f"{name}.obj")
@@ -114,7 +113,7 @@ def cli_table(meshes: dict, repeat: int) -> None:
             for _ in range(repeat):
                 t = time.perf_counter()
                 subprocess.run([sys.executable, "-m", "app.cli", "rig", path, "-o", os.path.join(d, "out.glb"),
-                                "--report", os.path.join(d, "r.json"), "-q"], check=True, env=env,
+                                "--report", os.path.join(d, "r.json"), "-q"], check=True,
                                stdout=subprocess.DEVNULL)
                 walls.append(time.perf_counter() - t)
                 rep = json.loads(Path(d, "r.json").read_text())

@@ -172,6 +172,9 @@ class _RefCache:
         self.descriptor_cache: dict = {}
         self.dense = ref.dense_weights()
         self._sphere = None
+        #: How the next rig() call gets these data: "built" (here), "disk" (:meth:`restore`) or
+        #: "memory" (once a call has used them).
+        self.source = "built"
 
     @functools.cached_property
     def locator(self) -> SurfaceLocator:
@@ -204,6 +207,7 @@ class _RefCache:
         c.ref = ref
         c._sphere = None
         c.dense = ref.dense_weights()
+        c.source = "disk"
         return c
 
     @functools.cached_property
@@ -234,39 +238,31 @@ def _ref_cache(ref: Rig, depth_fn, image_size) -> _RefCache:
     if c is None or c.ref is not ref:
         if len(_CACHE) > 4:
             _CACHE.clear()
-        if depth_fn is None:
-            c = _disk_ref_cache(ref, tuple(image_size))
-        else:
-            c = _RefCache(ref, depth_fn, tuple(image_size))
-            c.source = "built"
-        _CACHE[key] = c
+        c = _CACHE[key] = (_disk_ref_cache(ref, tuple(image_size)) if depth_fn is None
+                           else _RefCache(ref, depth_fn, tuple(image_size)))
     return c
 
 
 def _disk_ref_cache(ref: Rig, image_size: tuple[int, int]) -> _RefCache:
-    """The :class:`_RefCache` read from disk, or built (everything computed now) and stored."""
-    if refcache.cache_dir() is None:
-        c = _RefCache(ref, None, image_size)
-        c.source = "built"
-        return c
-    try:
-        key = refcache.cache_key((ref.vertices, ref.faces, ref.fp_positions, ref.joints, ref.weights,
-                                  np.asarray(ref.head_position, dtype=np.float64)), image_size)
-        state = refcache.load(key)
-    except Exception as exc:  # noqa: BLE001 - rigging's source unreadable: no disk cache
-        log.info("reference cache unavailable (%s)", exc)
-        key, state = None, None
-    if state is not None:
+    """The :class:`_RefCache` read from disk, or built (everything computed now) and stored; with
+    the disk cache off, built as it goes."""
+    key = None
+    if refcache.cache_dir() is not None:
         try:
-            c = _RefCache.restore(ref, state)
-            c.source = "disk"
-            return c
-        except Exception as exc:  # noqa: BLE001 - a stale layout: build it again
-            log.info("reference cache unusable (%s); building it again", exc)
+            key = refcache.cache_key((ref.vertices, ref.faces, ref.fp_positions, ref.joints, ref.weights,
+                                      np.asarray(ref.head_position, dtype=np.float64)), image_size)
+            state = refcache.load(key)
+        except Exception as exc:  # noqa: BLE001 - rigging's source unreadable: no disk cache
+            log.info("reference cache unavailable (%s)", exc)
+            key, state = None, None
+        if state is not None:
+            try:
+                return _RefCache.restore(ref, state)
+            except Exception as exc:  # noqa: BLE001 - a stale layout: build it again
+                log.info("reference cache unusable (%s); building it again", exc)
     c = _RefCache(ref, None, image_size)
-    c.warm()
-    c.source = "built"
     if key is not None:
+        c.warm()
         refcache.save(key, c.state())
     return c
 
@@ -279,7 +275,7 @@ def prepare_reference(reference: Rig | None = None) -> dict[str, str]:
     out = {}
     for method, size in (("full", IMAGE_SIZE), ("paper", PAPER_IMAGE_SIZE)):
         c = _ref_cache(ref, None, size)
-        out[method], c.source = getattr(c, "source", "memory"), "memory"
+        out[method], c.source = c.source, "memory"
     return out
 
 
@@ -446,7 +442,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         image_size = PAPER_IMAGE_SIZE if paper else IMAGE_SIZE
     rc = _ref_cache(ref, depth_fn, image_size)
     # How this call got the reference's data: "built" (and stored), "disk" or "memory" (an earlier call).
-    cache_from, rc.source = getattr(rc, "source", "memory"), "memory"
+    cache_from, rc.source = rc.source, "memory"
     iod = rc.iod
     if progress is not None:
         progress("frame", 0.0)
@@ -467,7 +463,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     try:
         sim, finfo = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v_in, fs, depth_fn=depth_fn,
                                         with_rotation=not paper, ref_normals=rc.normals[rc.icp_vertices],
-                                        axis_rank=not paper and AXIS_SCALES, normals=vn_in,
+                                        axis_rank=axis_fit, normals=vn_in,
                                         polish_iterations=0 if axis_fit and not FRAME_POLISH_WITH_AXES else 15)
     except ValueError as exc:
         raise EasyrigError(f"{src_name}: could not find a face in the mesh ({exc})") from None
@@ -564,7 +560,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                 tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[:k_lock]),
                                 exact_last=False)
-        fp_est = tloc.query(MeshWarp(fv, ff, xdef, cache=True)(ref.fp_positions))[0]
+        so_far = MeshWarp(fv, ff, xdef, cache=True)
+        fp_est = tloc.query(so_far(ref.fp_positions))[0]
         fp_lock, locked = lock_features(v, fs, fp_est, iod, info=feature_info, line_offset=rc.line_offset)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         locked_pos = tloc.query(fp_lock[moved])[0] if len(moved) else np.zeros((0, 3))
@@ -573,9 +570,9 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                     tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[k_lock:]),
                                     exact_last=False, start=xdef)
+            so_far = MeshWarp(fv, ff, xdef, cache=True)
         eye_s, eye_t = np.zeros((0, 3)), np.zeros((0, 3))
         if EYE_ANCHOR_WEIGHT > 0:
-            so_far = MeshWarp(fv, ff, xdef, cache=True)
             tar_rims = find_eye_rims(v, fs, so_far(ref.fp_positions), iod)
             n_eyes = sum(r is not None for r in tar_rims.values())
             eye_s, eye_t = rim_anchors(rc.eye_rims, tar_rims, so_far)
