@@ -285,3 +285,90 @@ def edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     n = len(vertices)
     g = sp.coo_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
     return g.tocsr()
+
+
+def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
+    """The closed boundary loops of the triangles ``faces``: each an array of vertex indices in the
+    order of the triangles' own edges (a triangle's boundary edge a -> b is followed by the boundary
+    edge leaving b). Where a vertex lies on two loops (two holes touching at a corner, common where
+    a scan lost single triangles) the walk cuts them apart; chains that do not close (non-manifold
+    edges) are left out."""
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        return []
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    # One int64 key per undirected edge; a key that occurs once is a boundary edge (a sort and a
+    # search among the few boundary keys: a third of the time of a unique with its inverse).
+    n = int(f.max()) + 1
+    k = np.minimum(a, b) * n + np.maximum(a, b)
+    sk = np.sort(k)
+    single = np.ones(len(sk), bool)
+    same = sk[1:] == sk[:-1]
+    single[1:] &= ~same
+    single[:-1] &= ~same
+    bk = sk[single]
+    if len(bk) == 0:
+        return []
+    bd = bk[np.minimum(np.searchsorted(bk, k), len(bk) - 1)] == k
+    ea, eb = a[bd], b[bd]
+    if len(ea) == 0:
+        return []
+    order = np.argsort(ea, kind="stable")
+    ea, eb = ea[order], eb[order]
+    # The edges leaving each vertex: ea sorted, so they are one run per vertex.
+    first = {}
+    starts = np.flatnonzero(np.r_[True, ea[1:] != ea[:-1]])
+    ends = np.r_[starts[1:], len(ea)]
+    for s, e in zip(starts.tolist(), ends.tolist()):
+        first[int(ea[s])] = [s, e]
+    used = np.zeros(len(ea), bool)
+    ebl = eb.tolist()
+    loops = []
+    for e0 in range(len(ea)):
+        if used[e0]:
+            continue
+        path = [int(ea[e0])]
+        pos = {path[0]: 0}
+        while True:
+            run = first.get(path[-1])
+            while run is not None and run[0] < run[1] and used[run[0]]:
+                run[0] += 1
+            if run is None or run[0] >= run[1]:
+                break  # nothing leaves here: an open chain (or the walk is done)
+            e = run[0]
+            used[e] = True
+            run[0] += 1
+            w = ebl[e]
+            i = pos.get(w)
+            if i is None:
+                pos[w] = len(path)
+                path.append(w)
+                continue
+            loops.append(np.array(path[i:], dtype=np.int64))
+            for u in path[i + 1:]:
+                del pos[u]
+            del path[i + 1:]
+    return loops
+
+
+
+def loop_perimeter(vertices: np.ndarray, loop: np.ndarray) -> float:
+    """Length of the closed polygon ``vertices[loop]``."""
+    p = np.asarray(vertices, dtype=np.float64)[loop]
+    return float(np.linalg.norm(p - np.roll(p, -1, axis=0), axis=1).sum())
+
+
+def close_loops(loops: list[np.ndarray]) -> np.ndarray:
+    """Triangles closing each boundary loop (as :func:`boundary_loops` gives them), (k, 3) int64,
+    wound as the triangles around them: a fan from the loop's first vertex (the small holes this
+    is for are mostly single lost triangles, and quads and pentagons of two or three); no vertex
+    is added."""
+    new = []
+    for loop in loops:
+        if len(loop) < 3:
+            continue
+        j = np.arange(1, len(loop) - 1)
+        # The loop runs along its neighbours' edges; its own triangles run the other way.
+        new.append(np.column_stack([np.full(len(j), loop[0]), loop[j + 1], loop[j]]))
+    return np.vstack(new).astype(np.int64) if new else np.zeros((0, 3), dtype=np.int64)

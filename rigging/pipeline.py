@@ -35,7 +35,8 @@ from rigging.eyes import find_eye_rims, rim_anchors
 from rigging.features import lock_features, reference_line_offset
 from rigging.frame import (FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds,
                            make_template, scale_templates)
-from rigging.geometry import SurfaceLocator, cross3, face_areas, face_normals, surface_samples, used_vertices, vertex_normals
+from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
+                              loop_perimeter, surface_samples, used_vertices, vertex_normals)
 from rigging.kdtree import KDTree
 from rigging.landmarks import find_landmarks, source_steps
 from rigging.mesh import face_components
@@ -326,6 +327,21 @@ def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return labels, skin
 
 
+#: Boundary loops of the target's skin shorter than this (IOD, in the reference frame) are holes
+#: closed for the analysis (rigging.geometry.close_loops): a scan's lost triangles. Left open,
+#: each is a border to the refinement (pairs on a border are dropped: with 5 % of the triangles
+#: lost, a third of the vertices were on one) and a deep pit in the depth images (a crease to the
+#: lip line's tracing). On 16 fresh faces with 5 % of their triangles lost (seeds 15800-15815) the
+#: loops measured 0.16 IOD at the median, 0.45 at the 90th percentile, 0.7-0.95 at the 99th;
+#: an eye's or the mouth's opening, where a mesh has them, is over 0.7 (the eye's width is about
+#: half the IOD); the neck's cut and a mask's border are several IOD.
+HOLE_FILL_PERIMETER_IOD = 0.5
+#: ... and those of at most this many edges whatever their length (before the frame: a lost triangle,
+#: or two or three side by side, the 3-, 4- and 5-edge loops of nearly all of them there; an eye's or
+#: the mouth's opening has more edges on any mesh of a thousand triangles or more).
+HOLE_FILL_EDGES = 5
+
+
 #: The full method's dense projection: a vertex whose closest point on the reference faces away
 #: from it (normals' cosine under :data:`DENSE_COMPAT_COS`: across closed lips, the other lip) takes
 #: the normal-compatible match on the refined reference instead
@@ -458,6 +474,15 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         fs = fs[:, ::-1]
         warnings.append("the mesh's triangles wind inward (their normals point into the head); they were "
                         "turned outward for rigging and are written as given")
+    # Beyond the paper: a scan's small holes (lost triangles) closed for the analysis; the rig keeps
+    # the triangles as given (HOLE_FILL_PERIMETER_IOD says why). Loops of up to HOLE_FILL_EDGES edges
+    # before the frame (whose template match and fit they disturb too), the others shorter than
+    # HOLE_FILL_PERIMETER_IOD once the frame gives lengths in IOD.
+    n_skin = len(fs)
+    loops = boundary_loops(fs) if not paper else []
+    first = [lp for lp in loops if len(lp) <= HOLE_FILL_EDGES]
+    if first:
+        fs = np.vstack([fs, close_loops(first)])
     vn_in = vertex_normals(v_in, fs)
     axis_fit = not paper and AXIS_SCALES
     try:
@@ -484,6 +509,10 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         if np.isfinite(axis_res) and not FRAME_POLISH_WITH_AXES:
             finfo["residual_iod"] = axis_res / rc.template.iod  # the frame used, on all REF_SAMPLES
     v = frame(v_in)  # target in the reference frame
+    later = [lp for lp in loops if len(lp) > HOLE_FILL_EDGES and loop_perimeter(v, lp) < HOLE_FILL_PERIMETER_IOD * iod]
+    if later:
+        fs = np.vstack([fs, close_loops(later)])
+    n_holes = len(first) + len(later)
     done("frame")
 
     # --- depth images -----------------------------------------------------------------------
@@ -636,13 +665,18 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     done("weights")
 
     # --- back to the target's frame ----------------------------------------------------------
-    back = frame.inverse()
-    fp_out = back(fp_snap)
-    head_out = back(ref.head_position[None])[0]
     # The FPs lie on the target's surface in the reference frame (tloc); the frame is affine, so their
     # triangles and barycentric coordinates there are theirs in the target's own frame.
     _, fp_tri, fp_bary, _ = tloc.query(fp_snap)
+    on_fill = fp_tri >= n_skin
+    if on_fill.any():
+        # An FP on a closed hole goes to the nearest point of the mesh's own triangles.
+        fp_snap = fp_snap.copy()
+        fp_snap[on_fill], fp_tri[on_fill], fp_bary[on_fill], _ = SurfaceLocator(v, fs[:n_skin]).query(fp_snap[on_fill])
     fp_tri = np.flatnonzero(skin_faces_mask)[fp_tri]
+    back = frame.inverse()
+    fp_out = back(fp_snap)
+    head_out = back(ref.head_position[None])[0]
     out = Rig(vertices=v_in, faces=f_in, fp_positions=fp_out, head_position=head_out, joints=joints,
               weights=weights, fp_triangles=fp_tri, fp_barycentric=fp_bary,
               extras={"method": method, "generator": "easyrig rig"})
@@ -672,6 +706,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "projection": projection,
         "eye_openings": int(n_eyes),
         "reanchored": bool(reanchor),
+        "holes_filled": int(n_holes),
         "reference_cache": cache_from,
     }
     debug = {"sim": frame, "landmarks": lm, "tdepth": tdepth, "warped": warped, "inside": inside, "fwd": fwd,

@@ -129,3 +129,51 @@ def test_axis_scales_recover_a_face_of_other_proportions():
         # The fitted map carries the target's face back onto the reference's.
         back = (v[rc.icp_vertices] @ rot.T) * d + t
         assert np.median(np.linalg.norm(back - rp, axis=1)) < 0.01 * rc.iod
+
+
+def _grid(n: int = 6):
+    """An n x n grid of vertices in z = 0, two counter-clockwise triangles per cell (normals +z)."""
+    ii, jj = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (ii * n + jj).ravel()
+    f = np.vstack([np.column_stack([a, a + 1, a + n + 1]), np.column_stack([a, a + n + 1, a + n])])
+    x, y = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float), indexing="ij")
+    return np.column_stack([y.ravel(), x.ravel(), np.zeros(n * n)]), f
+
+
+def _directed_edges(f):
+    return {(int(a), int(b)) for t in f for a, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))}
+
+
+def test_boundary_loops_cut_touching_holes_apart_and_close_loops_restores_the_surface():
+    from rigging.geometry import boundary_loops, close_loops, loop_perimeter
+
+    v, f = _grid(6)
+    n = 6
+    # Lose one triangle alone, and two triangles that touch at a single vertex only (vertex 2n+2,
+    # interior): three holes, two of them sharing a corner.
+    tri_of = {tuple(sorted(t)): k for k, t in enumerate(f.tolist())}
+    lost = [tri_of[tuple(sorted((0 * n + 3, 0 * n + 4, 1 * n + 4)))],      # alone, at the border
+            tri_of[tuple(sorted((1 * n + 1, 1 * n + 2, 2 * n + 2)))],      # touching ...
+            tri_of[tuple(sorted((2 * n + 2, 2 * n + 3, 3 * n + 3)))]]      # ... at 2n+2
+    keep = np.ones(len(f), bool)
+    keep[lost] = False
+    g = f[keep]
+    loops = boundary_loops(g)
+    # The outer border (with the border triangle's notch: 20 + 1 edges) and two interior triangles.
+    assert sorted(len(lp) for lp in loops) == [3, 3, 21]
+    inner = [lp for lp in loops if len(lp) == 3]
+    assert sorted(sorted(lp.tolist()) for lp in inner) == sorted(sorted(f[k].tolist()) for k in lost[1:])
+    assert abs(loop_perimeter(v, inner[0]) - (2 + np.sqrt(2))) < 1e-12
+    # Each loop follows the surrounding triangles' own edges ...
+    de = _directed_edges(g)
+    for lp in loops:
+        assert all((int(a), int(b)) in de for a, b in zip(lp, np.roll(lp, -1)))
+    # ... and its closing triangles run the other way: the surface is whole again, wound as before.
+    h = np.vstack([g, close_loops(inner)])
+    assert [len(lp) for lp in boundary_loops(h)] == [21]
+    assert len(_directed_edges(h)) == 3 * len(h)  # no directed edge twice: consistent winding
+    nz = np.cross(v[h[:, 1]] - v[h[:, 0]], v[h[:, 2]] - v[h[:, 0]])[:, 2]
+    assert (nz > 0).all()
+    # A pentagon closes as a fan of three.
+    assert close_loops([np.arange(5)]).tolist() == [[0, 2, 1], [0, 3, 2], [0, 4, 3]]
+    assert boundary_loops(np.zeros((0, 3), dtype=np.int64)) == []

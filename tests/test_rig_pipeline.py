@@ -110,6 +110,30 @@ def test_holes_and_extra_parts(faces, reference):
     assert r.report["rigid_parts"]
 
 
+def test_scan_holes_are_closed_for_the_analysis_only(faces, reference):
+    """5 % of the triangles lost one by one, like a scan: each hole is closed for the analysis (a
+    border to the refinement and a pit in the depth images otherwise), the rig keeps the mesh's
+    triangles, and the FPs land as on the whole face, each on one of the mesh's own triangles."""
+    from rigging.geometry import boundary_loops
+    from rigging.pipeline import rig
+
+    face = faces[0]
+    whole = rig(_mesh(face.vertices, face.faces), reference)
+    keep = np.random.default_rng(1).random(len(face.faces)) > 0.05
+    f = face.faces[keep]
+    small = sum(len(lp) <= 5 for lp in boundary_loops(f))
+    assert small > 300
+    r = rig(_mesh(face.vertices, f), reference)
+    assert r.report["holes_filled"] >= small
+    assert whole.report["holes_filled"] == 0
+    assert np.array_equal(r.rig.faces, f)
+    e_whole, e = _err(whole.rig.fp_positions, face.fp_true), _err(r.rig.fp_positions, face.fp_true)
+    assert e < e_whole + 0.003, (e, e_whole)
+    assert (r.rig.fp_triangles < len(f)).all()
+    on_tri = np.einsum("fk,fkd->fd", r.rig.fp_barycentric, face.vertices[f[r.rig.fp_triangles]])
+    assert np.abs(on_tri - r.rig.fp_positions).max() < 1e-9 * face.iod_true + 1e-12
+
+
 def test_face_mask_needs_the_frame_retry(reference):
     """A face mask (seed 5038) whose brow and eyes match the template's nose and mouth at twice the
     size among the first placements: the poor ICP fit sends the frame search to the other scales."""
