@@ -316,9 +316,34 @@ def _validate(target) -> tuple[np.ndarray, np.ndarray, str]:
     return v, f, src
 
 
+def weld_map(v: np.ndarray) -> np.ndarray | None:
+    """(n,) the index of each vertex's first bit-identical copy (itself where it has none), or None
+    when every position differs. A mesh split at its texture seams or hard edges (as glTF and many
+    OBJ exporters write it), or a triangle soup, repeats the positions along every split."""
+    n = len(v)
+    if n < 2:
+        return None
+    # Identical rows give identical keys; only rows whose key repeats need comparing in full.
+    h = v @ np.array([1.0, 1.618033988749895, 2.718281828459045])
+    o = np.argsort(h, kind="stable")
+    eq = h[o][1:] == h[o][:-1]
+    if not eq.any():
+        return None
+    cand = o[np.r_[eq, False] | np.r_[False, eq]]
+    vc = v[cand]
+    oo = np.lexsort((vc[:, 2], vc[:, 1], vc[:, 0]))  # equal rows side by side
+    cand, vc = cand[oo], vc[oo]
+    gid = np.cumsum(np.r_[True, (vc[1:] != vc[:-1]).any(1)]) - 1
+    first = np.full(int(gid[-1]) + 1, n, dtype=np.int64)
+    np.minimum.at(first, gid, cand)
+    rep = np.arange(n)
+    rep[cand] = first[gid]
+    return None if (rep[cand] == cand).all() else rep
+
+
 def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(face part label (m,), skin flag per part)."""
-    if hasattr(target, "parts"):
+    if hasattr(target, "parts") and f is getattr(target, "faces", None):
         labels = np.asarray(target.parts(), dtype=np.int64)
     else:
         labels = face_components(f, len(v))
@@ -464,9 +489,16 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         progress("frame", 0.0)
 
     # --- frame -------------------------------------------------------------------------------
-    labels, skin_part = _parts(target, v_in, f_in)
+    # Beyond the paper: the analysis sees a mesh split at its seams (or a triangle soup) whole, its
+    # copies of a position welded into one vertex (weld_map); the rig keeps every vertex, each copy
+    # weighted as the vertex it was welded into.
+    weld = weld_map(v_in)
+    f_an = f_in if weld is None else weld[f_in]
+    labels, skin_part = _parts(target, v_in, f_an)
     skin_faces_mask = skin_part[labels]
-    fs = f_in[skin_faces_mask]
+    if weld is not None:  # triangles that welding collapsed (no area) are no skin
+        skin_faces_mask &= (f_an[:, 0] != f_an[:, 1]) & (f_an[:, 1] != f_an[:, 2]) & (f_an[:, 2] != f_an[:, 0])
+    fs = f_an[skin_faces_mask]
     if _winds_inward(v_in, fs):
         # Normals into the head (an exporter's clockwise winding): every normal test below would
         # reject the right pairs, so the skin is registered turned outward; the rig keeps the
@@ -655,13 +687,15 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                                                    interpolation="idw" if paper else wmod.FULL_INTERPOLATION)
     rigid_parts = []
     for p in np.flatnonzero(~skin_part):
-        pv = np.unique(f_in[labels == p])
+        pv = np.unique(f_an[labels == p])
         j = wmod.rigid_part_joint(v[pv].mean(0), fp_snap, iod)
         joints[pv] = 0
         joints[pv, 0] = j
         weights[pv] = 0.0
         weights[pv, 0] = 1.0
         rigid_parts.append({"part": int(p), "vertices": int(len(pv)), "joint": JOINT_NAMES[j]})
+    if weld is not None:
+        joints, weights = joints[weld], weights[weld]
     done("weights")
 
     # --- back to the target's frame ----------------------------------------------------------
@@ -707,6 +741,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "eye_openings": int(n_eyes),
         "reanchored": bool(reanchor),
         "holes_filled": int(n_holes),
+        "vertices_welded": 0 if weld is None else int((weld != np.arange(len(weld))).sum()),
         "reference_cache": cache_from,
     }
     debug = {"sim": frame, "landmarks": lm, "tdepth": tdepth, "warped": warped, "inside": inside, "fwd": fwd,

@@ -134,6 +134,30 @@ def test_scan_holes_are_closed_for_the_analysis_only(faces, reference):
     assert np.abs(on_tri - r.rig.fp_positions).max() < 1e-9 * face.iod_true + 1e-12
 
 
+def test_a_mesh_split_at_every_edge_rigs_as_the_whole_one(faces, reference):
+    """A triangle soup (every triangle its own three vertices, as a flat-shaded glTF or an
+    exporter's seams leave a mesh): welded for the analysis, it rigs as the whole mesh does, and
+    every copy of a position carries the same weights."""
+    from rigging.pipeline import rig, weld_map
+
+    face = faces[0]
+    whole = rig(_mesh(face.vertices, face.faces), reference)
+    soup_v = face.vertices[face.faces].reshape(-1, 3)
+    soup_f = np.arange(len(soup_v)).reshape(-1, 3)
+    r = rig(_mesh(soup_v, soup_f), reference)
+    assert len(r.rig.vertices) == len(soup_v) and np.array_equal(r.rig.faces, soup_f)
+    assert r.report["vertices_welded"] == len(soup_v) - len(np.unique(face.faces))
+    assert not r.report["rigid_parts"]
+    e_whole, e = _err(whole.rig.fp_positions, face.fp_true), _err(r.rig.fp_positions, face.fp_true)
+    assert abs(e - e_whole) < 0.002, (e, e_whole)
+    # each soup vertex weighted as the whole mesh's vertex at its position
+    d_soup, d_whole = r.rig.dense_weights(), whole.rig.dense_weights()[face.faces.ravel()]
+    assert np.abs(d_soup - d_whole).sum(1).mean() < 0.02
+    w = weld_map(soup_v)
+    assert np.array_equal(d_soup, d_soup[w])
+    assert weld_map(face.vertices) is None
+
+
 def test_face_mask_needs_the_frame_retry(reference):
     """A face mask (seed 5038) whose brow and eyes match the template's nose and mouth at twice the
     size among the first placements: the poor ICP fit sends the frame search to the other scales."""
