@@ -298,20 +298,21 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
         return []
     a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
     b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-    # One int64 key per undirected edge; a key that occurs once is a boundary edge (a sort and a
-    # search among the few boundary keys: a third of the time of a unique with its inverse).
+    # One int64 key per directed edge: the undirected edge's, then the direction in the last bit.
+    # Sorted, an undirected edge that occurs once is a boundary edge, and the key says which way
+    # its triangle runs along it (one sort, no search back into the triangles' order).
     n = int(f.max()) + 1
-    k = np.minimum(a, b) * n + np.maximum(a, b)
-    sk = np.sort(k)
+    sk = np.sort((np.minimum(a, b) * n + np.maximum(a, b)) * 2 + (a > b))
+    und = sk >> 1
     single = np.ones(len(sk), bool)
-    same = sk[1:] == sk[:-1]
+    same = und[1:] == und[:-1]
     single[1:] &= ~same
     single[:-1] &= ~same
-    bk = sk[single]
-    if len(bk) == 0:
+    if not single.any():
         return []
-    bd = bk[np.minimum(np.searchsorted(bk, k), len(bk) - 1)] == k
-    ea, eb = a[bd], b[bd]
+    u, rev = und[single], (sk[single] & 1).astype(bool)
+    lo, hi = u // n, u % n
+    ea, eb = np.where(rev, hi, lo), np.where(rev, lo, hi)
     if len(ea) == 0:
         return []
     order = np.argsort(ea, kind="stable")
