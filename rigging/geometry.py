@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from rigging.kdtree import KDTree
 
@@ -373,3 +374,61 @@ def close_loops(loops: list[np.ndarray]) -> np.ndarray:
         # The loop runs along its neighbours' edges; its own triangles run the other way.
         new.append(np.column_stack([np.full(len(j), loop[0]), loop[j + 1], loop[j]]))
     return np.vstack(new).astype(np.int64) if new else np.zeros((0, 3), dtype=np.int64)
+
+
+def orient_consistently(faces: np.ndarray) -> tuple[np.ndarray, int]:
+    """The triangles wound consistently across each connected surface (a scan's or an exporter's
+    mixed winding), as (m, 3) and the number turned: across every edge two triangles share, they
+    run along it in opposite directions. In each surface the winding its first triangle (in a
+    breadth-first order from it) has is kept; whether that is outward is for the caller. Edges of
+    three or more triangles do not connect. Returns the input itself where nothing needs turning."""
+    f = np.asarray(faces, dtype=np.int64)
+    m = len(f)
+    if m < 2:
+        return f, 0
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    n = int(f.max()) + 1
+    key = (np.minimum(a, b) * n + np.maximum(a, b)) * 2 + (a > b)
+    sk = np.sort(key)
+    dup = np.flatnonzero(sk[1:] == sk[:-1])  # entries dup, dup + 1 run one edge the same way
+    if len(dup):
+        und = np.r_[-1, sk >> 1, -1]  # padded: und[j + 1] is entry j's
+        dup = dup[(und[dup] != und[dup + 1]) & (und[dup + 3] != und[dup + 2])]  # of two triangles only
+    if len(dup) == 0:
+        return f, 0  # every edge two triangles share is run both ways
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    und = sk >> 1
+    # Edges of exactly two triangles: entries i, i + 1 of the sorted keys with no third one.
+    pair = und[1:] == und[:-1]
+    pair[1:] &= ~(und[2:] == und[:-2])
+    pair[:-1] &= ~(und[2:] == und[:-2])
+    i = np.flatnonzero(pair)
+    t1, t2 = order[i] % m, order[i + 1] % m
+    same = (sk[i] & 1) == (sk[i + 1] & 1)  # both run the same way: one of them is turned
+    ok = t1 != t2
+    t1, t2, same = t1[ok], t2[ok], same[ok]
+    g = sp.csr_matrix((np.r_[same, same].astype(np.float64) + 1.0, (np.r_[t1, t2], np.r_[t2, t1])), shape=(m, m))
+    n_comp, comp = connected_components(g, directed=False)
+    pred = np.arange(m)
+    for c in range(n_comp):
+        root = int(np.flatnonzero(comp == c)[0]) if n_comp > 1 else 0
+        nodes, pr = breadth_first_order(g, root, directed=False, return_predecessors=True)
+        pred[nodes[1:]] = pr[nodes[1:]]
+    child = np.flatnonzero(pred != np.arange(m))
+    x = np.zeros(m, dtype=np.int64)  # 1: the edge to the parent is run the same way by both
+    x[child] = np.asarray(g[pred[child], child]).ravel().astype(np.int64) - 1
+    p = pred.copy()
+    for _ in range(int(np.ceil(np.log2(m))) + 1):  # parity of the path to the root, by doubling
+        if (p == p[p]).all():
+            break
+        x = x ^ x[p]
+        p = p[p]
+    x = x ^ x[p]  # roots hold 0: a no-op once every path has reached its root
+    turn = x.astype(bool)
+    if not turn.any():
+        return f, 0
+    out = f.copy()
+    out[turn] = out[turn][:, ::-1]
+    return out, int(turn.sum())

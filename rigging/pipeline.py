@@ -36,7 +36,7 @@ from rigging.features import lock_features, reference_line_offset
 from rigging.frame import (FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds,
                            make_template, scale_templates)
 from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
-                              loop_perimeter, surface_samples, used_vertices, vertex_normals)
+                              loop_perimeter, orient_consistently, surface_samples, used_vertices, vertex_normals)
 from rigging.kdtree import KDTree
 from rigging.landmarks import find_landmarks, source_steps
 from rigging.mesh import face_components
@@ -499,11 +499,20 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     if weld is not None:  # triangles that welding collapsed (no area) are no skin
         skin_faces_mask &= (f_an[:, 0] != f_an[:, 1]) & (f_an[:, 1] != f_an[:, 2]) & (f_an[:, 2] != f_an[:, 0])
     fs = f_an[skin_faces_mask]
-    if _winds_inward(v_in, fs):
+    # Beyond the paper: a mixed winding (some triangles wound against their neighbours) made
+    # consistent for the analysis, every normal test below assuming it; the rig keeps it as given.
+    fs, n_turned = orient_consistently(fs) if not paper else (fs, 0)
+    inward = _winds_inward(v_in, fs)
+    if inward:
         # Normals into the head (an exporter's clockwise winding): every normal test below would
         # reject the right pairs, so the skin is registered turned outward; the rig keeps the
         # triangles as given.
         fs = fs[:, ::-1]
+    if n_turned:
+        n_against = len(fs) - n_turned if inward else n_turned
+        warnings.append(f"{n_against} of the mesh's {len(fs)} skin triangles are wound against their neighbours "
+                        "(their normals point into the head); they were turned for rigging and are written as given")
+    elif inward:
         warnings.append("the mesh's triangles wind inward (their normals point into the head); they were "
                         "turned outward for rigging and are written as given")
     # Beyond the paper: a scan's small holes (lost triangles) closed for the analysis; the rig keeps
@@ -741,6 +750,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "eye_openings": int(n_eyes),
         "reanchored": bool(reanchor),
         "holes_filled": int(n_holes),
+        "triangles_turned": int(n_turned),
         "vertices_welded": 0 if weld is None else int((weld != np.arange(len(weld))).sum()),
         "reference_cache": cache_from,
     }

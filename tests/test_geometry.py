@@ -177,3 +177,25 @@ def test_boundary_loops_cut_touching_holes_apart_and_close_loops_restores_the_su
     # A pentagon closes as a fan of three.
     assert close_loops([np.arange(5)]).tolist() == [[0, 2, 1], [0, 3, 2], [0, 4, 3]]
     assert boundary_loops(np.zeros((0, 3), dtype=np.int64)) == []
+
+
+def test_orient_consistently_turns_the_minority_back_in_each_surface():
+    from rigging.geometry import orient_consistently
+
+    v, f = _grid(7)
+    g = f + len(v)  # a second surface, apart from the first
+    both = np.vstack([f, g])
+    assert orient_consistently(both)[0] is both  # consistent: untouched
+    rng = np.random.default_rng(3)
+    flip = rng.random(len(both)) < 0.3
+    flip[0] = flip[len(f)] = False  # each surface's first triangle keeps its winding
+    mixed = both.copy()
+    mixed[flip] = mixed[flip][:, ::-1]
+    out, n = orient_consistently(mixed)
+    assert n == flip.sum()
+    assert np.array_equal(out, both)
+    assert len(_directed_edges(out)) == 3 * len(out)
+    # A fin (an edge of three triangles) connects nothing; the rest still comes out consistent.
+    fin = np.array([[8, 16, 2 * 7 * 7]])  # on the inner edge 8-16 of two triangles; vertex 98 off both grids
+    out, n = orient_consistently(np.vstack([mixed, fin]))
+    assert np.array_equal(out[:-1], both) and n == flip.sum()

@@ -158,6 +158,26 @@ def test_a_mesh_split_at_every_edge_rigs_as_the_whole_one(faces, reference):
     assert weld_map(face.vertices) is None
 
 
+def test_mixed_winding_rigs_as_the_consistent_mesh(faces, reference):
+    """A fifth of the triangles wound the other way (their normals into the head): made consistent
+    for the analysis, the face rigs exactly as when wound consistently, with a warning, and the
+    rig keeps the triangles as given."""
+    from rigging.pipeline import rig
+
+    face = faces[0]
+    whole = rig(_mesh(face.vertices, face.faces), reference)
+    f = face.faces.copy()
+    flip = np.random.default_rng(2).random(len(f)) < 0.2
+    f[flip] = f[flip][:, ::-1]
+    r = rig(_mesh(face.vertices, f), reference)
+    assert r.report["triangles_turned"] in (flip.sum(), len(f) - flip.sum())
+    assert any("wound against their neighbours" in w for w in r.report["warnings"])
+    assert np.array_equal(r.rig.faces, f)
+    assert np.abs(r.rig.fp_positions - whole.rig.fp_positions).max() < 1e-9 * face.iod_true
+    assert np.abs(r.rig.dense_weights() - whole.rig.dense_weights()).max() < 1e-9
+    assert whole.report["triangles_turned"] == 0
+
+
 def test_face_mask_needs_the_frame_retry(reference):
     """A face mask (seed 5038) whose brow and eyes match the template's nose and mouth at twice the
     size among the first placements: the poor ICP fit sends the frame search to the other scales."""
