@@ -75,6 +75,15 @@ FACE_RADIUS_IOD = 0.75
 #: about a twentieth of the IOD; the cost of each round grows linearly with them.
 REF_SAMPLES = 1500
 TARGET_SAMPLES = 2500
+#: The target's samples are its own vertices when it has at least this many (skin, in use), else
+#: points spread evenly over its area. Meshes put more vertices where the face has more shape (the
+#: lids, lips and nose), and the refinement pairs them better: from 4000 down to 1500, face crops
+#: and masks (2700-3500 vertices) measured FP error 1.97 -> 1.34 % and 2.00 -> 1.40 % at the median
+#: (paired -0.51, -0.50 %), weight error 0.058 -> 0.040 and 0.062 -> 0.044, four-unit deformation
+#: ratio 1.29 -> 1.16 and 1.32 -> 1.16 (16 fresh faces each, seeds 15860-15875; on 15840-15859
+#: -0.56 and -0.54 %). A 2k-triangle decimation (about 1000 vertices) keeps the area's: there its
+#: vertices measured -0.09 % FP error but +0.004 weight error.
+VERTEX_SAMPLES_FROM = 1500
 
 #: The mouth's and jaw's FPs are locked onto the target's features (rigging.features) after this
 #: many rounds of the refinement (of REFINE_SCHEDULE's first eight, before the eye rims) ...
@@ -594,7 +603,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         approx = w3(rp) if w3 is not None else rp
         tn_v = vertex_normals(v, fs)
         fnorm = face_normals(v, fs)  # tloc indexes fs: normals per triangle of fs
-        if len(used_s) < 4000:
+        if len(used_s) < VERTEX_SAMPLES_FROM:
             tp, tf = surface_samples(v, fs, 4 * TARGET_SAMPLES, seed=0)
             tn = fnorm[tf]
         else:
