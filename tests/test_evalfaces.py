@@ -32,6 +32,7 @@ def face(reference):
 VARIANTS = (
     "decimated_2k/m", "decimated_2k/mm_shifted", "retessellated/cm_moved", "face_crop/mm_moved",
     "face_mask/m", "base/cm_rotated", "subdivided_100k/m", "shoulders/mm_moved",
+    "scan_holes/mm_moved", "split/cm_rotated", "mixed_winding/m",
 )
 
 
@@ -314,3 +315,26 @@ def test_standin_reference_drives_the_same_generator():
     assert f.vertices.shape == ref.vertices.shape
     # The stand-in's rough FP locations still give a human IOD.
     assert 0.06 < f.iod_true < 0.12
+
+
+def test_scan_holes_split_and_mixed_winding_keep_the_base_surface(variants, face):
+    """The mended-input variants: the base's vertices and truth, its triangles thinned, split into a
+    soup or turned, by the shares the module names."""
+    n, m = len(face.vertices), len(face.faces)
+    holes = variants["scan_holes/mm_moved"]
+    np.testing.assert_allclose(holes.to_reference_frame(holes.vertices), face.vertices, atol=1e-9)
+    np.testing.assert_allclose(holes.weights_true, face.weights_true, atol=1e-12)
+    lost = 1 - len(holes.faces) / m
+    assert abs(lost - evalfaces.SCAN_HOLES_SHARE) < 0.015
+    base_tris = {tuple(t) for t in face.faces.tolist()}
+    assert all(tuple(t) in base_tris for t in holes.faces.tolist())
+    soup = variants["split/cm_rotated"]
+    assert len(soup.vertices) == 3 * m and np.array_equal(soup.faces.ravel(), np.arange(3 * m))
+    corners = face.faces.ravel()
+    np.testing.assert_allclose(soup.to_reference_frame(soup.vertices), face.vertices[corners], atol=1e-9)
+    np.testing.assert_allclose(soup.weights_true, face.weights_true[corners], atol=1e-12)
+    mixed = variants["mixed_winding/m"]
+    turned = ~(mixed.faces == face.faces).all(1)
+    assert (mixed.faces[turned] == face.faces[turned][:, ::-1]).all()
+    assert abs(turned.mean() - evalfaces.MIXED_WINDING_SHARE) < 0.03
+    assert len(mixed.vertices) == n

@@ -81,7 +81,12 @@ UNITS: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 #: Mesh operations of the variants: see :func:`make_variants`.
 MESH_VARIANTS: tuple[str, ...] = (
     "base", "decimated_2k", "subdivided_100k", "retessellated", "face_crop", "face_mask", "shoulders",
+    "scan_holes", "split", "mixed_winding",
 )
+#: ``scan_holes``: this share of the triangles lost, one by one (seeded per face).
+SCAN_HOLES_SHARE = 0.05
+#: ``mixed_winding``: this share of the triangles wound the other way (seeded per face).
+MIXED_WINDING_SHARE = 0.2
 #: The default variants, "mesh/frame": every mesh operation in metres, then units and positions
 #: combined onto them. ``subdivided_100k`` is the slow one (about 100k triangles).
 QUICK_VARIANTS: tuple[str, ...] = (
@@ -544,7 +549,13 @@ def make_variants(face: EvalFace, *, seed: int, variants: Iterable[str] = DEFAUL
         - ``face_crop``: the vertices within :data:`CROP_RADIUS_IOD` of the nearest FP;
         - ``face_mask``: the same within :data:`MASK_RADIUS_IOD` (a frontal face scan);
         - ``shoulders``: the head with neck and shoulders (hm08 beyond the reference's cut; the
-          extra vertices' true weight is all ``head``).
+          extra vertices' true weight is all ``head``);
+        - ``scan_holes``: the whole head with :data:`SCAN_HOLES_SHARE` of its triangles lost at
+          random, like a scan;
+        - ``split``: the whole head as a triangle soup, every triangle with its own three vertices
+          (a flat-shaded export; a mesh split at its seams is the same in part);
+        - ``mixed_winding``: the whole head with :data:`MIXED_WINDING_SHARE` of its triangles wound
+          the other way.
 
     Returns
     -------
@@ -717,6 +728,29 @@ def _op_shoulders(face):
     return verts, faces, source.tocsr(), ids, (weights, disp)
 
 
+def _op_rng(face, name: str) -> np.random.Generator:
+    return np.random.default_rng([int(face.seed), zlib.crc32(name.encode())])
+
+
+def _op_scan_holes(face):
+    keep = _op_rng(face, "scan_holes").random(len(face.faces)) >= SCAN_HOLES_SHARE
+    return face.vertices, face.faces[keep], scipy.sparse.identity(len(face.vertices), format="csr"), face.hm08_ids, None
+
+
+def _op_split(face):
+    corners = face.faces.ravel()
+    source = scipy.sparse.identity(len(face.vertices), format="csr")[corners]
+    ids = None if face.hm08_ids is None else face.hm08_ids[corners]
+    return face.vertices[corners], np.arange(len(corners), dtype=np.int64).reshape(-1, 3), source, ids, None
+
+
+def _op_mixed_winding(face):
+    f = face.faces.copy()
+    turn = _op_rng(face, "mixed_winding").random(len(f)) < MIXED_WINDING_SHARE
+    f[turn] = f[turn][:, ::-1]
+    return face.vertices, f, scipy.sparse.identity(len(face.vertices), format="csr"), face.hm08_ids, None
+
+
 _MESH_OPS = {
     "base": _op_base,
     "decimated_2k": _op_decimated,
@@ -725,6 +759,9 @@ _MESH_OPS = {
     "face_crop": _op_face_crop,
     "face_mask": functools.partial(_op_face_crop, radius_iod=MASK_RADIUS_IOD),
     "shoulders": _op_shoulders,
+    "scan_holes": _op_scan_holes,
+    "split": _op_split,
+    "mixed_winding": _op_mixed_winding,
 }
 
 
