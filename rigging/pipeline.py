@@ -41,7 +41,7 @@ from rigging.kdtree import KDTree
 from rigging.landmarks import find_landmarks, source_steps
 from rigging.mesh import face_components
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
-from rigging.refine import MeshWarp, face_submesh, mesh_nicp, smooth_warp
+from rigging.refine import MeshWarp, adopt_patch_caches, face_submesh, mesh_nicp, patch_caches, smooth_warp
 from rigging.reference import registration_rig
 from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
 
@@ -192,6 +192,15 @@ class _RefCache:
         return SurfaceLocator(self.ref.vertices, self.ref.faces)
 
     @functools.cached_property
+    def patch(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The reference's face patch the refinement deforms: (vertices, local triangles, their
+        indices in the reference's) (:func:`rigging.refine.face_submesh`), with the refinement's
+        caches of it built (:func:`rigging.refine.patch_caches`, stored with these data)."""
+        fv, ff, f_ids = face_submesh(self.ref.vertices, self.ref.faces, self.face_vertices)
+        self.patch_caches = patch_caches(fv, ff)
+        return fv, ff, f_ids
+
+    @functools.cached_property
     def projector(self) -> dense_mod.ClosestProjector:
         """Closest points on the reference (the dense registration's projection)."""
         return dense_mod.closest_projector(self.ref.vertices, self.ref.faces)
@@ -201,7 +210,7 @@ class _RefCache:
         eye openings, the face template at every search scale, the source side of every step of
         the default descriptor sequence, the closest-point index (so that the whole of it can be
         stored, :mod:`rigging.refcache`)."""
-        _ = self.line_offset, self.eye_rims, self.projector
+        _ = self.line_offset, self.eye_rims, self.projector, self.patch
         scale_templates(self.template)
         source_steps(self.depth, self.pixels_per_iod, DEFAULT_SEQUENCE, self.descriptor_cache)
 
@@ -218,6 +227,8 @@ class _RefCache:
         c._sphere = None
         c.dense = ref.dense_weights()
         c.source = "disk"
+        if "patch_caches" in c.__dict__:
+            adopt_patch_caches(c.patch_caches)
         return c
 
     @functools.cached_property
@@ -623,7 +634,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             anchors_s, anchors_t = rp[::50], approx[::50]
         # Dense non-rigid ICP of the reference face mesh from the similarity frame (a start at the
         # landmark warp measured worse: 4.2 % against 2.8 % median FP error on dev faces).
-        fv, ff, f_ids = face_submesh(ref.vertices, ref.faces, rc.face_vertices)
+        fv, ff, f_ids = rc.patch
         # The eye openings' rims, found on both, hold the lids' margins together (rigging.eyes) in
         # the refinement's last rounds: the first ones put the reference's rims near the target's.
         k_last = REFINE_SCHEDULE[-1][2]

@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 #: Environment variable naming the folder of these files ("off" or empty: no disk cache).
 CACHE_ENV = "EASYRIG_REFERENCE_CACHE"
 #: Bumped when the layout of the stored state changes.
-FORMAT = 1
+FORMAT = 2
 #: Cache files kept (the newest; several references or code versions side by side).
 KEEP_FILES = 4
 _PREFIX = "refcache-"

@@ -515,6 +515,24 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     return x, float(np.median(d[w > 0]) / iod) if (w > 0).any() else float("inf")
 
 
+def patch_caches(v: np.ndarray, f: np.ndarray) -> dict:
+    """What this module keeps per process about the fixed mesh ``(v, f)`` (the reference patch): its
+    stiffness operators, closest-point locator and normals, boundary, built now, as a dict that
+    :func:`adopt_patch_caches` registers again in another process (rigging.refcache stores it)."""
+    f = np.asarray(f)
+    return {"v": v, "f": f, "ops": _mesh_operators(f, len(v), False), "source": _cached_source(v, f),
+            "boundary": _boundary(f, int(f.max()) + 1 if len(f) else 0)}
+
+
+def adopt_patch_caches(c: dict) -> None:
+    """Register :func:`patch_caches`' result (read back from disk) as this process's caches of its
+    mesh, so that the refinement finds them as if it had built them."""
+    v, f = c["v"], c["f"]
+    _OPS[(id(f), len(v), False)] = (f, *c["ops"])
+    _WARP_SRC[(id(v), id(f))] = (v, f, *c["source"])
+    _BOUNDARY[(id(f), len(f), int(f.max()) + 1 if len(f) else 0)] = (f, *c["boundary"])
+
+
 _SUBMESH: dict = {}
 
 
