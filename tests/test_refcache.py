@@ -106,3 +106,29 @@ def test_a_state_that_does_not_pickle_is_not_written(tmp_path, monkeypatch):
     assert refcache.save("k" * 64, {"rc": {"f": lambda: None}}) is None  # lambdas do not pickle
     assert not list(tmp_path.iterdir())
     assert refcache.load("k" * 64) is None
+
+
+def test_the_refinement_finds_the_patch_caches_read_from_disk(tmp_path, monkeypatch):
+    """Read back, the reference patch's operators, locator and boundary are the refinement's own
+    caches of the patch arrays read (nothing is built again on the first rig of a process)."""
+    import rigging.pipeline as P
+    import rigging.refine as R
+    from rigging import refcache
+
+    monkeypatch.setenv(refcache.CACHE_ENV, str(tmp_path))
+    ref = P.registration_rig(P._shared_default_reference())
+    P._disk_ref_cache(ref, P.IMAGE_SIZE)  # built and written
+    for name in ("_OPS", "_WARP_SRC", "_BOUNDARY"):  # a process that has built none of them
+        monkeypatch.setattr(R, name, {})
+    rc = P._disk_ref_cache(ref, P.IMAGE_SIZE)
+    assert rc.source == "disk"
+    fv, ff, _ = rc.patch
+    reg, vf = R._mesh_operators(ff, len(fv), False)
+    assert reg is rc.patch_caches["ops"][0] and vf is rc.patch_caches["ops"][1]
+    assert R._cached_source(fv, ff)[0] is rc.patch_caches["source"][0]
+    assert R._boundary(ff, int(ff.max()) + 1)[0] is rc.patch_caches["boundary"][0]
+    # ... and they are what building them gives
+    R._OPS.clear()
+    reg2, vf2 = R._mesh_operators(ff, len(fv), False)
+    assert reg2 is not reg
+    assert abs(reg2 - reg).max() == 0 and abs(vf2 - vf).max() == 0
