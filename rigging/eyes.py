@@ -145,6 +145,12 @@ def find_eye_rim(vertices: np.ndarray, faces: np.ndarray, inner: np.ndarray, out
     z_up, z_lo = depth[i_up, cs], depth[i_lo, cs]
     if not (np.isfinite(z_up).all() and np.isfinite(z_lo).all()):
         return None
+    # The lids' margins lie at about one depth (within 0.09 IOD on 72 generated eyes, 0.03 on the
+    # reference's); one in a basin as deep as the opening is no lid: a scan's hole beside the eye
+    # showing the inside of the head (seeds 15860-15865 with the cheek lost within 0.25 IOD: the
+    # lower lid's FP anchored 0.35 IOD deep, 26-36 % IOD off).
+    if (np.abs(z_up - z_lo) > OPENING_DEPTH_IOD * iod).any():
+        return None
     centre = np.array([x_of[cs].mean(), 0.5 * (y_of[top].max() + y_of[bot].min())])
     if np.hypot(*(centre - c[:2])) > MAX_CENTRE_MOVE_IOD * iod:
         return None

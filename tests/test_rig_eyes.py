@@ -92,3 +92,30 @@ def test_rim_anchors_pair_each_sample_with_the_rim_across_it():
     np.testing.assert_allclose(tar[:, 0], src[:, 0] + 0.005, atol=1e-12)
     assert np.abs(tar[:, 1] - src[:, 1]).max() < 0.004  # the rims are flat near the middle
     assert E.rim_anchors({"l": None, "r": None}, rims, lambda p: p)[0].shape == (0, 3)
+
+
+def test_a_scan_hole_beside_the_eye_is_not_its_opening():
+    """The cheek lost within 0.25 IOD of its FP (the lower lid's true place among it): the hole
+    shows the inside of the head below the eye; no rim is taken there (a lid anchored 0.35 IOD deep
+    before), and the lower lid's FP stays at the hole's border, about 0.1 IOD off."""
+    import warnings
+
+    import rigging.pipeline as P
+    from rigging.mesh import Mesh
+    from rigging.rig import fp_index
+    from tools.evalfaces import fixture_faces
+
+    ref = P.default_reference()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        face = fixture_faces((0,), reference=ref)[0]
+    c = face.fp_true[fp_index("cheek_l")]
+    keep = np.linalg.norm(face.vertices[face.faces].mean(1) - c, axis=1) > 0.25 * face.iod_true
+    f = face.faces[keep]
+    rims = E.find_eye_rims(face.vertices, f, face.fp_true, face.iod_true)
+    assert rims["l"] is None and rims["r"] is not None
+    whole = E.find_eye_rims(face.vertices, face.faces, face.fp_true, face.iod_true)
+    assert whole["l"] is not None  # the same eye with its cheek has one
+    r = P.rig(Mesh(face.vertices, f), ref)
+    i = fp_index("eyelid_lower_l")
+    assert np.linalg.norm(r.rig.fp_positions[i] - face.fp_true[i]) < 0.15 * face.iod_true
