@@ -723,6 +723,15 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         weights[pv] = 0.0
         weights[pv, 0] = 1.0
         rigid_parts.append({"part": int(p), "vertices": int(len(pv)), "joint": JOINT_NAMES[j]})
+    # A vertex on no triangle (a stray point, or one whose triangles a scan lost) follows the
+    # nearest vertex of the skin instead of staying with the head alone.
+    on_tri = np.zeros(len(v), bool)
+    on_tri[f_an.ravel()] = True
+    stray = np.flatnonzero(~on_tri)
+    if len(stray) and skin_v.any():
+        skin_ids = np.flatnonzero(skin_v)
+        _, nn = KDTree(v[skin_ids]).query(v[stray])
+        joints[stray], weights[stray] = joints[skin_ids[nn]], weights[skin_ids[nn]]
     if weld is not None:
         joints, weights = joints[weld], weights[weld]
     done("weights")
@@ -771,6 +780,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "reanchored": bool(reanchor),
         "holes_filled": int(n_holes),
         "triangles_turned": int(n_turned),
+        "stray_vertices": int(len(stray)),
         "vertices_welded": 0 if weld is None else int((weld != np.arange(len(weld))).sum()),
         "reference_cache": cache_from,
     }

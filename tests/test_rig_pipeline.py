@@ -178,6 +178,26 @@ def test_mixed_winding_rigs_as_the_consistent_mesh(faces, reference):
     assert whole.report["triangles_turned"] == 0
 
 
+def test_a_vertex_on_no_triangle_follows_the_nearest_skin(faces, reference):
+    """The triangles around a cheek vertex lost: the vertex, on no triangle now, takes the weights of
+    the nearest vertex still on the skin (not the head's alone)."""
+    from rigging.kdtree import KDTree
+    from rigging.pipeline import rig
+    from rigging.rig import fp_index
+
+    face = faces[0]
+    c = face.fp_true[fp_index("cheek_l")]
+    k = int(np.argmin(np.linalg.norm(face.vertices - c, axis=1)))
+    f = face.faces[~(face.faces == k).any(1)]
+    r = rig(_mesh(face.vertices, f), reference)
+    assert r.report["stray_vertices"] == 1
+    on = np.unique(f)
+    nearest = on[KDTree(face.vertices[on]).query(face.vertices[k])[1]]
+    d = r.rig.dense_weights()
+    np.testing.assert_array_equal(d[k], d[nearest])
+    assert d[k, 0] < 0.9  # the cheek's FP, not the head alone
+
+
 def test_face_mask_needs_the_frame_retry(reference):
     """A face mask (seed 5038) whose brow and eyes match the template's nose and mouth at twice the
     size among the first placements: the poor ICP fit sends the frame search to the other scales."""
