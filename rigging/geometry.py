@@ -366,14 +366,18 @@ def close_loops(loops: list[np.ndarray]) -> np.ndarray:
     wound as the triangles around them: a fan from the loop's first vertex (the small holes this
     is for are mostly single lost triangles, and quads and pentagons of two or three); no vertex
     is added."""
-    new = []
+    by_len: dict[int, list[np.ndarray]] = {}
     for loop in loops:
-        if len(loop) < 3:
-            continue
-        j = np.arange(1, len(loop) - 1)
+        if len(loop) >= 3:
+            by_len.setdefault(len(loop), []).append(loop)
+    new = []
+    for k, group in sorted(by_len.items()):  # all loops of one length at once (a scan's are 3-5)
+        a = np.asarray(group, dtype=np.int64).reshape(-1, k)
+        j = np.arange(1, k - 1)
         # The loop runs along its neighbours' edges; its own triangles run the other way.
-        new.append(np.column_stack([np.full(len(j), loop[0]), loop[j + 1], loop[j]]))
-    return np.vstack(new).astype(np.int64) if new else np.zeros((0, 3), dtype=np.int64)
+        fan = np.stack([np.broadcast_to(a[:, :1], (len(a), k - 2)), a[:, j + 1], a[:, j]], axis=2)
+        new.append(fan.reshape(-1, 3))
+    return np.vstack(new) if new else np.zeros((0, 3), dtype=np.int64)
 
 
 def orient_consistently(faces: np.ndarray) -> tuple[np.ndarray, int]:
