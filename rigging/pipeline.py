@@ -745,7 +745,12 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # An FP on a closed hole goes to the nearest point of the mesh's own triangles.
         fp_snap = fp_snap.copy()
         fp_snap[on_fill], fp_tri[on_fill], fp_bary[on_fill], _ = SurfaceLocator(v, fs[:n_skin]).query(fp_snap[on_fill])
-    fp_tri = np.flatnonzero(skin_faces_mask)[fp_tri]
+    # The analysis may have turned triangles (winding) and welded corners: the coordinates go with
+    # the corners of the mesh's own triangle, in its order.
+    own = np.flatnonzero(skin_faces_mask)[fp_tri]
+    match = fs[fp_tri][:, :, None] == f_an[own][:, None, :]  # (30, corner here, corner there)
+    fp_bary = np.einsum("ni,nik->nk", fp_bary, match.astype(np.float64))
+    fp_tri = own
     back = frame.inverse()
     fp_out = back(fp_snap)
     head_out = back(ref.head_position[None])[0]

@@ -151,6 +151,8 @@ def test_a_mesh_split_at_every_edge_rigs_as_the_whole_one(faces, reference):
     e_whole, e = _err(whole.rig.fp_positions, face.fp_true), _err(r.rig.fp_positions, face.fp_true)
     assert abs(e - e_whole) < 0.002, (e, e_whole)
     # each soup vertex weighted as the whole mesh's vertex at its position
+    on_tri = np.einsum("fk,fkd->fd", r.rig.fp_barycentric, soup_v[soup_f[r.rig.fp_triangles]])
+    assert np.abs(on_tri - r.rig.fp_positions).max() < 1e-9 * face.iod_true + 1e-12
     d_soup, d_whole = r.rig.dense_weights(), whole.rig.dense_weights()[face.faces.ravel()]
     assert np.abs(d_soup - d_whole).sum(1).mean() < 0.02
     w = weld_map(soup_v)
@@ -176,6 +178,9 @@ def test_mixed_winding_rigs_as_the_consistent_mesh(faces, reference):
     assert np.abs(r.rig.fp_positions - whole.rig.fp_positions).max() < 1e-9 * face.iod_true
     assert np.abs(r.rig.dense_weights() - whole.rig.dense_weights()).max() < 1e-9
     assert whole.report["triangles_turned"] == 0
+    # The FP anchors are the mesh's own triangles, in their own corner order.
+    on_tri = np.einsum("fk,fkd->fd", r.rig.fp_barycentric, face.vertices[f[r.rig.fp_triangles]])
+    assert np.abs(on_tri - r.rig.fp_positions).max() < 1e-9 * face.iod_true + 1e-12
 
 
 def test_a_vertex_on_no_triangle_follows_the_nearest_skin(faces, reference):
@@ -333,5 +338,8 @@ def test_inward_winding_is_turned_for_rigging(faces, reference):
     np.testing.assert_allclose(b.rig.fp_positions, a.rig.fp_positions, atol=1e-9)
     np.testing.assert_allclose(b.rig.dense_weights(), a.rig.dense_weights(), atol=1e-9)
     np.testing.assert_array_equal(b.rig.faces, flipped)
+    # FP anchors in the given triangles' own corner order
+    on_tri = np.einsum("fk,fkd->fd", b.rig.fp_barycentric, face.vertices[flipped[b.rig.fp_triangles]])
+    assert np.abs(on_tri - b.rig.fp_positions).max() < 1e-9 * face.iod_true + 1e-12
     assert any("wind inward" in w for w in b.report["warnings"])
     assert not any("wind inward" in w for w in a.report["warnings"])
