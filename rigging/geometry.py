@@ -314,8 +314,6 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     u, rev = und[single], (sk[single] & 1).astype(bool)
     lo, hi = u // n, u % n
     ea, eb = np.where(rev, hi, lo), np.where(rev, lo, hi)
-    if len(ea) == 0:
-        return []
     order = np.argsort(ea, kind="stable")
     ea, eb = ea[order], eb[order]
     # The edges leaving each vertex: ea sorted, so they are one run per vertex.
@@ -352,7 +350,6 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
                 del pos[u]
             del path[i + 1:]
     return loops
-
 
 
 def loop_perimeter(vertices: np.ndarray, loop: np.ndarray) -> float:
@@ -414,11 +411,11 @@ def orient_consistently(faces: np.ndarray) -> tuple[np.ndarray, int]:
     ok = t1 != t2
     t1, t2, same = t1[ok], t2[ok], same[ok]
     g = sp.csr_matrix((np.r_[same, same].astype(np.float64) + 1.0, (np.r_[t1, t2], np.r_[t2, t1])), shape=(m, m))
-    n_comp, comp = connected_components(g, directed=False)
+    _, comp = connected_components(g, directed=False)
+    _, roots, sizes = np.unique(comp, return_index=True, return_counts=True)
     pred = np.arange(m)
-    for c in range(n_comp):
-        root = int(np.flatnonzero(comp == c)[0]) if n_comp > 1 else 0
-        nodes, pr = breadth_first_order(g, root, directed=False, return_predecessors=True)
+    for root in roots[sizes > 1]:  # a breadth-first tree per surface from its first triangle
+        nodes, pr = breadth_first_order(g, int(root), directed=False, return_predecessors=True)
         pred[nodes[1:]] = pr[nodes[1:]]
     child = np.flatnonzero(pred != np.arange(m))
     x = np.zeros(m, dtype=np.int64)  # 1: the edge to the parent is run the same way by both
