@@ -317,15 +317,39 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     order = np.argsort(ea, kind="stable")
     ea, eb = ea[order], eb[order]
     # The edges leaving each vertex: ea sorted, so they are one run per vertex.
-    first = {}
     starts = np.flatnonzero(np.r_[True, ea[1:] != ea[:-1]])
     ends = np.r_[starts[1:], len(ea)]
-    for s, e in zip(starts.tolist(), ends.tolist()):
-        first[int(ea[s])] = [s, e]
     used = np.zeros(len(ea), bool)
-    ebl = eb.tolist()
     loops = []
-    for e0 in range(len(ea)):
+    # Loops of 3 to 5 edges through vertices that only one boundary edge leaves (a scan's lost
+    # triangles: nearly all of its loops), all at once; the walk below takes the rest.
+    edge_of = np.full(n, -1, dtype=np.int64)
+    single_out = starts[ends - starts == 1]
+    edge_of[ea[single_out]] = single_out
+    vs = ea[single_out]
+    for k in (3, 4, 5):
+        cyc = [vs]
+        ok = np.ones(len(vs), bool)
+        for _ in range(k - 1):
+            e = edge_of[cyc[-1]]
+            ok &= e >= 0
+            cyc.append(np.where(e >= 0, eb[np.maximum(e, 0)], -1))
+        e = edge_of[cyc[-1]]
+        ok &= (e >= 0) & (np.where(e >= 0, eb[np.maximum(e, 0)], -1) == vs)
+        c = np.stack(cyc, axis=1)[ok]
+        c = c[(c[:, :1] < c[:, 1:]).all(1)]  # each loop once, from its least vertex (all distinct)
+        c = c[~used[edge_of[c]].any(1)]
+        if len(c):
+            used[edge_of[c].ravel()] = True
+            loops.extend(c)
+    rest = np.flatnonzero(~used)
+    if len(rest) == 0:
+        return loops
+    keep = np.zeros(len(starts), bool)
+    keep[np.searchsorted(starts, rest, side="right") - 1] = True  # the runs with an edge left
+    first = {int(ea[s]): [s, e] for s, e in zip(starts[keep].tolist(), ends[keep].tolist())}
+    ebl = eb.tolist()
+    for e0 in rest.tolist():
         if used[e0]:
             continue
         path = [int(ea[e0])]
