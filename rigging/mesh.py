@@ -306,15 +306,38 @@ def _drop_bad_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def _merge_exact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Merge bit-identical vertices, numbered in order of first appearance."""
-    if len(vertices) == 0:
+    """Merge bit-identical vertices (:func:`weld_map`), numbered in order of first appearance."""
+    rep = weld_map(vertices)
+    if rep is None:
         return vertices, faces
-    _, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    order = np.argsort(first)
-    new_index = np.empty(len(order), dtype=np.int64)
-    new_index[order] = np.arange(len(order))
-    return vertices[first[order]], new_index[inverse][faces]
+    keep = rep == np.arange(len(rep))  # each position's first copy
+    new_index = np.cumsum(keep) - 1
+    return vertices[keep], new_index[rep][faces]
+
+
+def weld_map(v: np.ndarray) -> np.ndarray | None:
+    """(n,) the index of each vertex's first bit-identical copy (itself where it has none), or None
+    when every position differs. A mesh split at its texture seams or hard edges (as glTF and many
+    OBJ exporters write it), or a triangle soup, repeats the positions along every split."""
+    n = len(v)
+    if n < 2:
+        return None
+    # Identical rows give identical keys; only rows whose key repeats need comparing in full.
+    h = v @ np.array([1.0, 1.618033988749895, 2.718281828459045])
+    o = np.argsort(h, kind="stable")
+    eq = h[o][1:] == h[o][:-1]
+    if not eq.any():
+        return None
+    cand = o[np.r_[eq, False] | np.r_[False, eq]]
+    vc = v[cand]
+    oo = np.lexsort((vc[:, 2], vc[:, 1], vc[:, 0]))  # equal rows side by side
+    cand, vc = cand[oo], vc[oo]
+    gid = np.cumsum(np.r_[True, (vc[1:] != vc[:-1]).any(1)]) - 1
+    first = np.full(int(gid[-1]) + 1, n, dtype=np.int64)
+    np.minimum.at(first, gid, cand)
+    rep = np.arange(n)
+    rep[cand] = first[gid]
+    return None if (rep[cand] == cand).all() else rep
 
 
 def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

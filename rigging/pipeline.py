@@ -39,7 +39,7 @@ from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross
                               loop_perimeter, orient_consistently, surface_samples, used_vertices, vertex_normals)
 from rigging.kdtree import KDTree
 from rigging.landmarks import find_landmarks, source_steps
-from rigging.mesh import face_components
+from rigging.mesh import face_components, weld_map
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
 from rigging.refine import MeshWarp, adopt_patch_caches, face_submesh, mesh_nicp, patch_caches, smooth_warp
 from rigging.reference import registration_rig
@@ -334,31 +334,6 @@ def _validate(target) -> tuple[np.ndarray, np.ndarray, str]:
     if np.sort(ext)[1] <= 0:
         raise EasyrigError(f"{src}: the mesh is flat (extent {ext.tolist()}); a face needs depth")
     return v, f, src
-
-
-def weld_map(v: np.ndarray) -> np.ndarray | None:
-    """(n,) the index of each vertex's first bit-identical copy (itself where it has none), or None
-    when every position differs. A mesh split at its texture seams or hard edges (as glTF and many
-    OBJ exporters write it), or a triangle soup, repeats the positions along every split."""
-    n = len(v)
-    if n < 2:
-        return None
-    # Identical rows give identical keys; only rows whose key repeats need comparing in full.
-    h = v @ np.array([1.0, 1.618033988749895, 2.718281828459045])
-    o = np.argsort(h, kind="stable")
-    eq = h[o][1:] == h[o][:-1]
-    if not eq.any():
-        return None
-    cand = o[np.r_[eq, False] | np.r_[False, eq]]
-    vc = v[cand]
-    oo = np.lexsort((vc[:, 2], vc[:, 1], vc[:, 0]))  # equal rows side by side
-    cand, vc = cand[oo], vc[oo]
-    gid = np.cumsum(np.r_[True, (vc[1:] != vc[:-1]).any(1)]) - 1
-    first = np.full(int(gid[-1]) + 1, n, dtype=np.int64)
-    np.minimum.at(first, gid, cand)
-    rep = np.arange(n)
-    rep[cand] = first[gid]
-    return None if (rep[cand] == cand).all() else rep
 
 
 def _parts(target, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

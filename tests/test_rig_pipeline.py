@@ -138,7 +138,8 @@ def test_a_mesh_split_at_every_edge_rigs_as_the_whole_one(faces, reference):
     """A triangle soup (every triangle its own three vertices, as a flat-shaded glTF or an
     exporter's seams leave a mesh): welded for the analysis, it rigs as the whole mesh does, and
     every copy of a position carries the same weights."""
-    from rigging.pipeline import rig, weld_map
+    from rigging.mesh import weld_map
+    from rigging.pipeline import rig
 
     face = faces[0]
     whole = rig(_mesh(face.vertices, face.faces), reference)
