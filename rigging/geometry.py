@@ -288,6 +288,16 @@ def edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     return g.tocsr()
 
 
+def _directed_edge_keys(f: np.ndarray) -> tuple[np.ndarray, int]:
+    """One int64 key per face edge, edges (0, 1) of every face, then (1, 2), then (2, 0): the
+    undirected edge's (``min * n + max``), then the direction in the last bit (1: from the larger
+    index); and ``n``, the vertex count the keys assume."""
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    n = int(f.max()) + 1
+    return (np.minimum(a, b) * n + np.maximum(a, b)) * 2 + (a > b), n
+
+
 def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     """The closed boundary loops of the triangles ``faces``: each an array of vertex indices in the
     order of the triangles' own edges (a triangle's boundary edge a -> b is followed by the boundary
@@ -297,13 +307,10 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     f = np.asarray(faces, dtype=np.int64)
     if len(f) == 0:
         return []
-    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
-    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-    # One int64 key per directed edge: the undirected edge's, then the direction in the last bit.
     # Sorted, an undirected edge that occurs once is a boundary edge, and the key says which way
     # its triangle runs along it (one sort, no search back into the triangles' order).
-    n = int(f.max()) + 1
-    sk = np.sort((np.minimum(a, b) * n + np.maximum(a, b)) * 2 + (a > b))
+    key, n = _directed_edge_keys(f)
+    sk = np.sort(key)
     und = sk >> 1
     single = np.ones(len(sk), bool)
     same = und[1:] == und[:-1]
@@ -411,10 +418,7 @@ def orient_consistently(faces: np.ndarray) -> tuple[np.ndarray, int]:
     m = len(f)
     if m < 2:
         return f, 0
-    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
-    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-    n = int(f.max()) + 1
-    key = (np.minimum(a, b) * n + np.maximum(a, b)) * 2 + (a > b)
+    key, _ = _directed_edge_keys(f)
     sk = np.sort(key)
     dup = np.flatnonzero(sk[1:] == sk[:-1])  # entries dup, dup + 1 run one edge the same way
     if len(dup):
