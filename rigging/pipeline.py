@@ -700,13 +700,10 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         rigid_parts.append({"part": int(p), "vertices": int(len(pv)), "joint": JOINT_NAMES[j]})
     # A vertex on no triangle (a stray point, or one whose triangles a scan lost) follows the
     # nearest vertex of the skin instead of staying with the head alone.
-    on_tri = np.zeros(len(v), bool)
-    on_tri[f_an.ravel()] = True
-    stray = np.flatnonzero(~on_tri)
-    if len(stray) and skin_v.any():
-        skin_ids = np.flatnonzero(skin_v)
-        _, nn = KDTree(v[skin_ids]).query(v[stray])
-        joints[stray], weights[stray] = joints[skin_ids[nn]], weights[skin_ids[nn]]
+    stray = np.flatnonzero(np.bincount(f_an.ravel(), minlength=len(v)) == 0)
+    if len(stray) and len(used_s):
+        _, nn = KDTree(v[used_s]).query(v[stray])
+        joints[stray], weights[stray] = joints[used_s[nn]], weights[used_s[nn]]
     if weld is not None:
         joints, weights = joints[weld], weights[weld]
     done("weights")
