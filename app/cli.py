@@ -29,14 +29,18 @@ tune_allocator()
 EXIT_BAD_INPUT = 2
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command line's parser; ``only`` (a name in COMMANDS) imports and registers that subcommand
+    alone. Each subcommand's module imports what it runs on (OpenCV and SciPy's optimiser for
+    ``track``, moderngl for ``render``, ...): registering all of them for ``easyrig rig`` cost about
+    0.15 s of its start (measured: importing the rig's modules 0.63 s, with every subcommand's 0.78 s)."""
     parser = argparse.ArgumentParser(
         prog="easyrig",
         description="Rig a face mesh automatically and animate it from markers on video.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log details to stderr")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else (only,):
         try:
             module = importlib.import_module(f"app.commands.{name}")
         except ImportError as exc:  # a subcommand whose pieces are missing is not listed
@@ -46,8 +50,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _requested(argv: list[str]) -> str | None:
+    """The subcommand named by ``argv`` (its first word that is not an option), if it is one."""
+    for word in argv:
+        if word.startswith("-"):
+            continue
+        return word if word in COMMANDS else None
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else list(argv)
+    name = _requested(words)
+    parser = build_parser(name)
+    if name is not None and name not in parser._subparsers._group_actions[0].choices:  # noqa: SLF001
+        parser = build_parser()  # its module does not import: the full parser says what there is
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     if args.command is None:

@@ -24,6 +24,16 @@ def test_help_lists_working_subcommands():
         assert f"    {name}" in out
 
 
+def test_a_subcommand_imports_only_its_own_modules():
+    """``easyrig rig`` registers the rig's subcommand alone: OpenCV and SciPy's optimiser (``track``'s)
+    stay out of its start; ``easyrig --help`` still lists every subcommand."""
+    code = ("import sys; from app.cli import build_parser, _requested; p = build_parser(_requested(['-v', 'rig', 'x.obj'])); "
+            "print(sorted(p._subparsers._group_actions[0].choices), 'cv2' in sys.modules, 'scipy.optimize' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout.strip()
+    assert out == "['rig'] False False"
+    assert "    track" in run_cli("--help").stdout
+
+
 def test_reference_export_round_trips(tmp_path):
     path = tmp_path / "ref.glb"
     assert main(["reference", "-o", str(path)]) == 0
