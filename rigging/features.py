@@ -712,7 +712,9 @@ def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
         fp, found["chin"] = lock_chin(vertices, faces, fp, iod)
     if LOCK_JAW:
         for side in ("l", "r"):
-            fp, found[f"jaw_{side}"] = lock_jaw(vertices, faces, fp, iod, side)
+            # a jaw point that followed the mouth stays locked where the jaw rule finds nothing
+            fp, jaw_found = lock_jaw(vertices, faces, fp, iod, side)
+            found[f"jaw_{side}"] = jaw_found or found.get(f"jaw_{side}", False)
     return fp, found
 
 

@@ -84,6 +84,9 @@ TARGET_SAMPLES = 2500
 #: -0.56 and -0.54 %). A 2k-triangle decimation (about 1000 vertices) keeps the area's: there its
 #: vertices measured -0.09 % FP error but +0.004 weight error.
 VERTEX_SAMPLES_FROM = 1500
+#: Target samples lie within this distance (IOD) of the landmark-warped reference face (0.2
+#: measured +0.005 % FP error, weight error +0.0018 on seeds 15920-15939 x 6 variants).
+TARGET_SAMPLE_RADIUS_IOD = 0.1
 
 #: The mouth's and jaw's FPs are locked onto the target's features (rigging.features) after this
 #: many rounds of the refinement (of REFINE_SCHEDULE's first eight, before the eye rims) ...
@@ -595,12 +598,12 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         else:
             # Only vertices in the box of the warped face (grown by the pairing radius below) can be
             # near it: the same set as testing all of them, in the same order.
-            lo, hi = approx.min(0) - 0.11 * iod, approx.max(0) + 0.11 * iod
+            lo, hi = approx.min(0) - 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod, approx.max(0) + 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod
             vs = v[used_s]
             cand = used_s[((vs >= lo) & (vs <= hi)).all(1)]
             tp, tn = v[cand], tn_v[cand]
         dd, _ = KDTree(approx).query(tp)
-        near = dd < 0.1 * iod
+        near = dd < TARGET_SAMPLE_RADIUS_IOD * iod
         tp, tn = tp[near], tn[near]
         if len(tp) > TARGET_SAMPLES:
             pick = np.random.default_rng(0).choice(len(tp), TARGET_SAMPLES, replace=False)

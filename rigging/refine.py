@@ -155,6 +155,17 @@ NICP_EXACT_EDGE_IOD = 0.08
 #: lip bleed 161 -> 156; 0.3 measured the same as 0.1 on dev faces.
 NICP_COMPAT_MU_IOD = 0.1
 
+#: Rounds of :func:`mesh_nicp` at this stiffness or more (the stiff, smooth ones) pair up to
+#: COARSE_PAIR_SCALE times MAX_PAIR_DISTANCE apart: a long lower face's chin and jaw lie farther than
+#: MAX_PAIR_DISTANCE from the reference's after the frame, their pairs were dropped and the
+#: refinement never stretched the face down to them. Measured 1 -> 2 on fresh targets (seeds
+#: 15920-15939 x base mm moved, decimated mm shifted, re-tessellated cm moved, face crop cm rotated,
+#: face mask, bust mm moved): FP mean -0.022 %, p90 3.19 -> 3.09 %, weight error 0.0458 ->
+#: 0.0455 (seed 15926's jaw 19.5 -> 0.9 %); 15940-15959 (the other frames) and 15960-15979:
+#: the same to +-0.005 %.
+COARSE_PAIR_STIFFNESS = 30.0
+COARSE_PAIR_SCALE = 2.0
+
 #: Relative residual at which a refinement round's conjugate gradients stop (warm-started from the
 #: round before, so a round's small error is corrected by the next).
 PCG_TOL = 1e-5
@@ -469,7 +480,9 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
         reg_pos = np.searchsorted(pkey, rrow * n + reg.indices)
         btb_pos = np.searchsorted(pkey, np.repeat(np.arange(n), np.diff(btb.indptr)) * n + btb.indices)
         diag_pos = reg_pos[on_diag]
+    lim0 = lim
     for it, (alpha, beta) in enumerate(steps):
+        lim = lim0 * (COARSE_PAIR_SCALE if alpha >= COARSE_PAIR_STIFFNESS else 1.0)
         fn = face_cross(x, ref_f)
         nx = vf @ fn
         nx /= np.linalg.norm(nx, axis=1, keepdims=True) + 1e-30

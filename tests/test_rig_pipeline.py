@@ -222,8 +222,10 @@ def test_face_mask_needs_the_frame_retry(reference):
 def test_long_narrow_face_gets_its_own_proportions(reference, variant, monkeypatch):
     """Seed 15249: a narrow face with a long lower face (its FPs 1.17 x the reference's across and
     0.88 x down after their best similarity). The similarity frame alone fits it at the wrong
-    scale, the jaw 0.35 IOD high (FP error 6.5-7 %); the frame's per-axis fit, from the candidate
-    that fits best after it, finds its proportions (measured 1.03-2.1 %)."""
+    scale, the jaw 0.35 IOD high (FP error 6.5-7 % when this test was written; 4.9-5.3 % now that
+    the refinement's stiff rounds pair farther, rigging.refine.COARSE_PAIR_SCALE); the frame's
+    per-axis fit, from the candidate that fits best after it, finds its proportions (measured
+    1.07-1.11 %)."""
     import rigging.pipeline as P
     from tools.evalfaces import FIXTURE_UNITS, eval_set
 
@@ -237,7 +239,7 @@ def test_long_narrow_face_gets_its_own_proportions(reference, variant, monkeypat
     monkeypatch.setattr(P, "AXIS_SCALES", False)
     r = P.rig(_mesh(face.vertices, face.faces), reference)
     assert r.report["frame"]["axis_scales"] == [1.0, 1.0, 1.0]
-    assert _err(r.rig.fp_positions, face.fp_true) > 0.05
+    assert _err(r.rig.fp_positions, face.fp_true) > 0.04
 
 
 def test_bad_input_raises_easyrig_error(reference):
