@@ -695,7 +695,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     rigid_parts = []
     for p in np.flatnonzero(~skin_part):
         pv = np.unique(f_an[labels == p])
-        j = wmod.rigid_part_joint(v[pv].mean(0), fp_snap, iod)
+        j = wmod.rigid_part_joint(v[pv].mean(0), fp_snap, iod, points=v[pv])
         joints[pv] = 0
         joints[pv, 0] = j
         weights[pv] = 0.0

@@ -19,8 +19,6 @@ BLEND_END_IOD = 1.0
 _UPPER = np.array([fp_index(n) + 1 for n in UPPER_LIP_FPS])
 _LOWER = np.array([fp_index(n) + 1 for n in LOWER_LIP_FPS])
 
-#: FPs a rigid part never follows: the lids slide over the eyeballs, they do not carry them.
-_NOT_CARRIERS = {"eyelid_upper_l", "eyelid_upper_r", "eyelid_lower_l", "eyelid_lower_r"}
 
 #: A rigid part follows an FP only if its centre lies within this distance of it (fraction of the
 #: IOD); otherwise it follows ``head``.
@@ -322,13 +320,55 @@ def transfer_weights(src_vertices: np.ndarray, src_faces: np.ndarray, src_dense:
     return joints, weights, n_lip
 
 
-def rigid_part_joint(center: np.ndarray, fp_positions: np.ndarray, iod: float) -> int:
-    """Joint index a rigid part follows: the nearest FP within :data:`RIGID_FP_RADIUS_IOD` of its
-    centre (eyelid FPs excluded), else ``head`` (0)."""
-    d = np.linalg.norm(fp_positions - center, axis=1)
-    for name in _NOT_CARRIERS:
-        d[fp_index(name)] = np.inf
+#: A rigid part whose nearest FP is one of the eye's (lids, corners) follows the upper lid if it is
+#: that lid's and lies within EYE_CARRY_IOD of it (an eyelash card at its margin: MakeHuman's upper
+#: lashes lie 0.03 IOD from the lid's FP), else the head: an eyeball (its centre about 0.15 IOD
+#: behind the lids, 0.17-0.19 from their FPs) does not slide with a corner when the face squints,
+#: and the lower lashes, which MakeHuman's expression units hardly move, do not follow the lower
+#: lid. Measured against those units on 6 faces (seeds 15980-15985) with MakeHuman's helper
+#: geometry: the upper lashes' error 0.99 -> 0.52 of their motion; the lower lashes' 1.00 either way.
+EYE_CARRY_IOD = 0.06
+_EYE_FPS = frozenset(n for n in FP_NAMES if n.startswith(("eyelid_", "eye_inner_", "eye_outer_")))
+_UPPER_LIDS = frozenset(n for n in FP_NAMES if n.startswith("eyelid_upper_"))
+#: A part inside the mouth (its centre behind the lips by more than MOUTH_DEPTH_IOD, within the
+#: mouth's width and MOUTH_REACH_IOD of its line, in the reference frame: +Y up, +Z out of the
+#: face) follows the jaw (``chin``) if it is an arch (its centre farther than MOUTH_ARCH_IOD from
+#: its own vertices) whose centre lies below the mouth line, else the head: the lower teeth open
+#: with the mouth; the upper teeth stay with the skull, and so does the tongue (a solid part:
+#: MakeHuman's units move it little). MakeHuman's helpers in the rig's frame, 6 faces: upper teeth
+#: +0.11 to +0.18 IOD above the mouth line, lower teeth -0.03 to -0.08, tongue -0.03 to +0.04 (so
+#: its height does not tell it from the lower teeth), all 0.34-0.43 behind the lips; the teeth's
+#: centres lie 0.18-0.22 IOD from their vertices, the tongue's 0.02-0.04. Before, all of them were
+#: beyond RIGID_FP_RADIUS_IOD of every FP and followed the head: the lower teeth's error against
+#: MakeHuman's units 0.89 of their motion, 0.69 following the chin (seeds 15980-15985).
+MOUTH_DEPTH_IOD = 0.1
+MOUTH_REACH_IOD = 0.35
+MOUTH_ARCH_IOD = 0.1
+
+
+def rigid_part_joint(center: np.ndarray, fp_positions: np.ndarray, iod: float,
+                     points: np.ndarray | None = None) -> int:
+    """Joint index a rigid part follows, from its centre (in the reference frame: +Y up, +Z out of
+    the face) and its vertices ``points`` (default: the centre alone): inside the mouth, the jaw
+    (``chin``) for an arch below the mouth line (the lower teeth) and ``head`` otherwise (upper
+    teeth, tongue); at the eye, the upper lid for a part at its margin (:data:`EYE_CARRY_IOD`:
+    eyelashes) and ``head`` otherwise (eyeballs); else the nearest FP within
+    :data:`RIGID_FP_RADIUS_IOD` of its centre, else ``head`` (0)."""
+    c = np.asarray(center, dtype=np.float64)
+    fp = np.asarray(fp_positions, dtype=np.float64)
+    corners = fp[[fp_index("mouth_corner_l"), fp_index("mouth_corner_r")]]
+    mouth = fp[[fp_index(n) for n in ("mouth_corner_l", "mouth_corner_r", "lip_upper_mid", "lip_lower_mid")]].mean(0)
+    half_width = 0.5 * abs(corners[0, 0] - corners[1, 0])
+    rel = (c - mouth) / iod
+    if (rel[2] < -MOUTH_DEPTH_IOD and abs(c[0] - mouth[0]) < half_width + 0.1 * iod
+            and abs(rel[1]) < MOUTH_REACH_IOD):
+        pts = c[None] if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        hollow = np.sqrt(((pts - c) ** 2).sum(1).min()) > MOUTH_ARCH_IOD * iod
+        return fp_index("chin") + 1 if rel[1] < 0 and hollow else 0
+    d = np.linalg.norm(fp - c, axis=1)
     k = int(np.argmin(d))
+    if FP_NAMES[k] in _EYE_FPS:
+        return k + 1 if FP_NAMES[k] in _UPPER_LIDS and d[k] < EYE_CARRY_IOD * iod else 0
     return k + 1 if d[k] < RIGID_FP_RADIUS_IOD * iod else 0
 
 

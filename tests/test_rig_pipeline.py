@@ -110,6 +110,43 @@ def test_holes_and_extra_parts(faces, reference):
     assert r.report["rigid_parts"]
 
 
+def test_makehuman_helpers_follow_what_carries_them(reference):
+    """MakeHuman's own helper parts (eyeballs, teeth, tongue, eyelashes), morphed with the face:
+    each is rigid on one joint; the upper lashes blink with their lid, the lower teeth open with the
+    jaw (chin), the eyeballs, upper teeth and tongue stay with the head, and the face's FPs land as
+    without them. Against MakeHuman's own expression units (which move the helpers too) the upper
+    lashes' and lower teeth's error is about half to two thirds of their motion (0.50-0.52 and 0.69
+    measured on seeds 15980-15991; the whole motion, 0.99-1.00, when they followed the head or
+    an eye corner)."""
+    from rigging.pipeline import rig
+    from rigging.rig import JOINT_NAMES
+    from tools.evalfaces import FIXTURE_UNITS, make_face, with_helpers
+
+    face = make_face(15986, reference, units=FIXTURE_UNITS)
+    h = with_helpers(face)
+    r = rig(_mesh(h.vertices, h.faces), reference)
+    alone = rig(_mesh(face.vertices, face.faces), reference)
+    assert abs(_err(r.rig.fp_positions, face.fp_true) - _err(alone.rig.fp_positions, face.fp_true)) < 0.002
+    follows = {}
+    for name, (a, b) in h.parts.items():
+        j = r.rig.joints[a:b, 0]
+        assert (j == j[0]).all() and np.allclose(r.rig.weights[a:b, 0], 1.0), name
+        follows[name] = JOINT_NAMES[j[0]]
+    assert follows == {
+        "helper-l-eye": "head", "helper-r-eye": "head", "helper-upper-teeth": "head", "helper-tongue": "head",
+        "helper-lower-teeth": "chin", "helper-l-eyelashes-1": "head", "helper-r-eyelashes-1": "head",
+        "helper-l-eyelashes-2": "eyelid_upper_l", "helper-r-eyelashes-2": "eyelid_upper_r",
+    }
+    dense = r.rig.dense_weights()
+    n = len(face.vertices)
+    for unit, name in (("eye-right-closure", "helper-r-eyelashes-2"), ("mouth-open", "helper-lower-teeth")):
+        a, b = h.parts[name]
+        true = h.displacements[unit][a - n:b - n]
+        pred = dense[a:b] @ np.vstack([np.zeros((1, 3)), face.fp_expression_offsets[unit]])
+        share = np.linalg.norm(pred - true, axis=1).mean() / np.linalg.norm(true, axis=1).mean()
+        assert share < 0.8, (unit, name, share)
+
+
 def test_scan_holes_are_closed_for_the_analysis_only(faces, reference):
     """5 % of the triangles lost one by one, like a scan: each hole is closed for the analysis (a
     border to the refinement and a pit in the depth images otherwise), the rig keeps the mesh's

@@ -769,6 +769,58 @@ _MESH_OPS = {
 # Sets
 
 
+#: MakeHuman's face helper geometry (separate parts of hm08): eyeballs, teeth, tongue, eyelashes
+#: (``-1`` the lower lashes, ``-2`` the upper).
+FACE_HELPERS: tuple[str, ...] = (
+    "helper-l-eye", "helper-r-eye", "helper-upper-teeth", "helper-lower-teeth", "helper-tongue",
+    "helper-l-eyelashes-1", "helper-r-eyelashes-1", "helper-l-eyelashes-2", "helper-r-eyelashes-2",
+)
+
+
+@dataclass
+class HelperParts:
+    """A base face with MakeHuman's helper geometry added, morphed as the face is."""
+
+    vertices: np.ndarray  # (n + k, 3): the face's vertices, then the helpers'
+    faces: np.ndarray  # (m + t, 3)
+    parts: dict  # helper name -> (first vertex, end vertex) in ``vertices``
+    displacements: dict  # expression unit -> (k, 3) displacement of the helpers' vertices
+
+
+def with_helpers(face: EvalFace, names: Sequence[str] = FACE_HELPERS) -> HelperParts:
+    """``face`` (a base face, :func:`make_face`) with the helper parts ``names`` added as separate
+    parts (their quads split in two), morphed by the face's shape, and each expression unit's
+    displacement of them (MakeHuman's targets move the helpers too: the truth for their motion)."""
+    if face.variant != "base/m":
+        raise ValueError(f"with_helpers takes a base face (variant base/m); got {face.variant}")
+    base = makehuman.base_mesh()
+    n_all = len(base.vertices)
+    morphed = base.vertices.copy()
+    for path in sorted(face.shape_weights):
+        idx, off = makehuman.read_target(path)
+        np.add.at(morphed, idx, face.shape_weights[path] * off)
+    verts, tris, parts, ids = [face.vertices], [face.faces], {}, []
+    n = len(face.vertices)
+    for name in names:
+        polys = base.group_faces(name)
+        if not polys:
+            raise ValueError(f"hm08 has no helper group {name!r}")
+        t = np.array([(p[0], p[k], p[k + 1]) for p in polys for k in range(1, len(p) - 1)], dtype=np.int64)
+        used = np.unique(t)
+        remap = np.full(n_all, -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        verts.append(morphed[used] * makehuman.HM08_TO_METRES)
+        tris.append(remap[t] + n)
+        parts[name] = (n, n + len(used))
+        ids.append(used)
+        n += len(used)
+    ids_all = np.concatenate(ids) if ids else np.zeros(0, dtype=np.int64)
+    paths = {_unit_name(p): p for p in makehuman.expression_units(face.ethnicity)}
+    disp = {u: makehuman.target_displacement(paths[u], n_all)[ids_all] * makehuman.HM08_TO_METRES
+            for u in face.expressions}
+    return HelperParts(np.vstack(verts), np.vstack(tris), parts, disp)
+
+
 def eval_set(seeds: Iterable[int], variants: Iterable[str] = DEFAULT_VARIANTS, *,
              reference: Rig | None = None, shape_strength: float = 1.0,
              units: Sequence[str] | None = None) -> Iterator[EvalFace]:
