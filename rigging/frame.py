@@ -26,6 +26,16 @@ from rigging.rbf import Similarity, fit_similarity
 #: that fills a sixth of the image (a bust with shoulders) at 25 px per IOD.
 SEARCH_PIXELS = 96
 
+#: Where no placement fits (RETRY_RESIDUAL_IOD), the search runs again on an image this many pixels
+#: across (0: off): a face that is a small part of the mesh (a whole body: its IOD about a
+#: twenty-seventh of its height, 3.6 of SEARCH_PIXELS' pixels) at SEARCH_IOD_PX's sizes.
+WIDE_SEARCH_PIXELS = 384
+#: ... where the best placement fits worse than this (ICP residual over the IOD), and fits this
+#: many of its best placements per yaw (a body's chest and belly match the template better than its
+#: face, at other scales: the face ranked 4th and 5th on seed 15992's).
+WIDE_SEARCH_RESIDUAL_IOD = 0.045
+WIDE_CANDIDATES = 8
+
 #: Candidate IOD sizes in search-image pixels (log-spaced), from a bust to a tightly cropped face.
 SEARCH_IOD_PX = np.geomspace(8.0, 68.0, 13)
 
@@ -175,7 +185,7 @@ class FaceLocation:
 
 
 def locate_face(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray, *,
-                depth_fn: DepthFn | None = None) -> FaceLocation:
+                depth_fn: DepthFn | None = None, pixels: int = SEARCH_PIXELS) -> FaceLocation:
     """Find the face in the target by masked NCC of the reference face template over scales.
 
     The match runs on depth gradients: NCC removes each channel's mean, so a face turned up to
@@ -188,8 +198,8 @@ def locate_face(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
     ext = float((hi - lo).max()) * 1.04
     c = (lo + hi) / 2
     bounds = ((c[0] - ext / 2, c[0] + ext / 2), (c[1] - ext / 2, c[1] + ext / 2))
-    img = render_depth(v, faces, bounds, (SEARCH_PIXELS, SEARCH_PIXELS), depth_fn=depth_fn)
-    pt = ext / SEARCH_PIXELS
+    img = render_depth(v, faces, bounds, (pixels, pixels), depth_fn=depth_fn)
+    pt = ext / pixels
     chans, imask = _gradients(img.depth / pt, img.mask)
     ncc_engine = _MaskedNCC(chans, imask)
     image_pixels = int(imask.sum())
@@ -509,11 +519,11 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     subn = None if ref_normals is None else ref_normals[pick]
     c = vertices.mean(0)
 
-    def placements(yaw: float) -> list:
+    def placements(yaw: float, pixels: int = SEARCH_PIXELS) -> list:
         a = np.radians(yaw)
         rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
         turn = Similarity(1.0, rot, c - rot @ c)
-        loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn)
+        loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn, pixels=pixels)
         return [(score, init.compose(turn)) for score, init in loc.candidates]
 
     fitted: list = []  # (similarity, residual, NCC score) of every placement fitted
@@ -546,6 +556,15 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         yaws = 3
     if best_residual() > RETRY_RESIDUAL_IOD * template.iod:
         fit([p for per_yaw in cands for p in per_yaw[CANDIDATES:]])
+    wide = 0
+    if WIDE_SEARCH_PIXELS and best_residual() > WIDE_SEARCH_RESIDUAL_IOD * template.iod:
+        # Still no fit: the face may be a small part of the mesh (a whole body, a scene): search
+        # again on a finer image of the whole extent.
+        for yaw in ((0.0, -TRY_YAW_DEG, TRY_YAW_DEG) if with_rotation else (0.0,)):
+            fit(placements(yaw, WIDE_SEARCH_PIXELS)[:WIDE_CANDIDATES])
+            wide += 1
+            if best_residual() <= EARLY_ACCEPT_IOD * template.iod:
+                break
     best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
     if axis_rank and subn is not None and len(fitted) > 1:
         best = _rank_by_axis_fit(fitted, best, sub, subn, pts, tn)
@@ -554,4 +573,4 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         sim, res = refine_similarity(ref_points, pts, sim, iterations=polish_iterations, with_rotation=with_rotation,
                                      tree=tree, ref_normals=ref_normals, target_normals=tn)
     return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation),
-                 "yaws_searched": yaws}
+                 "yaws_searched": yaws, "wide_searches": wide}

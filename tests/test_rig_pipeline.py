@@ -110,6 +110,25 @@ def test_holes_and_extra_parts(faces, reference):
     assert r.report["rigid_parts"]
 
 
+def test_a_whole_body_is_searched_for_its_face(reference):
+    """A whole MakeHuman figure (its face about a twenty-seventh of its height, 3.6 pixels per IOD
+    on the face search's image): no placement fits at first (the chest and belly match the
+    template better), and the search runs again on a finer image (rigging.frame.WIDE_SEARCH_PIXELS).
+    Measured on 48 bodies (seeds 16000-16015 in m, mm moved, cm rotated): FP error 1.73 % at the
+    median, 3.81 % at most; all 48 over 100 % before."""
+    from rigging.pipeline import rig
+    from tools.evalfaces import FIXTURE_UNITS, eval_set
+
+    face = next(iter(eval_set([16001], ["body/mm_moved"], reference=reference, units=FIXTURE_UNITS)))
+    assert len(face.vertices) > 13000
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["wide_searches"] >= 1
+    assert _err(r.rig.fp_positions, face.fp_true) < FP_ERROR_BOUND
+    assert not r.report["warnings"]
+    far = np.linalg.norm(face.vertices - face.fp_true.mean(0), axis=1) > 3 * face.iod_true
+    assert (r.rig.joints[far, 0] == 0).all() and np.allclose(r.rig.weights[far, 0], 1.0)  # the body: head
+
+
 def test_makehuman_helpers_follow_what_carries_them(reference):
     """MakeHuman's own helper parts (eyeballs, teeth, tongue, eyelashes), morphed with the face:
     each is rigid on one joint; the upper lashes blink with their lid, the lower teeth open with the

@@ -81,7 +81,7 @@ UNITS: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 #: Mesh operations of the variants: see :func:`make_variants`.
 MESH_VARIANTS: tuple[str, ...] = (
     "base", "decimated_2k", "subdivided_100k", "retessellated", "face_crop", "face_mask", "shoulders",
-    "scan_holes", "split", "mixed_winding",
+    "scan_holes", "split", "mixed_winding", "body",
 )
 #: ``scan_holes``: this share of the triangles lost, one by one (seeded per face).
 SCAN_HOLES_SHARE = 0.05
@@ -684,8 +684,9 @@ def _op_face_crop(face, radius_iod=CROP_RADIUS_IOD):
     return v, f, source, ids, None
 
 
-def _op_shoulders(face):
-    """The head with neck and shoulders: hm08 ``body`` faces above :data:`SHOULDERS_MIN_Y_DM`.
+def _op_shoulders(face, whole: bool = False):
+    """The head with neck and shoulders: hm08 ``body`` faces above :data:`SHOULDERS_MIN_Y_DM`
+    (``whole``: every ``body`` face, the whole figure, its face about a twenty-seventh of its height).
 
     The vertices the reference lacks get the root joint ``head`` as true weight (the paper's rule
     for what lies outside the face, section 6.1) and their own expression-unit displacements.
@@ -696,6 +697,8 @@ def _op_shoulders(face):
     quads = np.array(base.group_faces("body"), dtype=np.int64)
     bv = base.vertices[quads]
     keep = (bv[:, :, 1] > SHOULDERS_MIN_Y_DM).all(axis=1) & (np.abs(bv[:, :, 0]) < SHOULDERS_MAX_X_DM).all(axis=1)
+    if whole:
+        keep = np.ones(len(quads), dtype=bool)
     tris = np.vstack([quads[keep][:, [0, 1, 2]], quads[keep][:, [0, 2, 3]]])
     ids = np.unique(np.concatenate([face.hm08_ids, tris.ravel()]))
     extra = np.setdiff1d(ids, face.hm08_ids)
@@ -759,6 +762,7 @@ _MESH_OPS = {
     "face_crop": _op_face_crop,
     "face_mask": functools.partial(_op_face_crop, radius_iod=MASK_RADIUS_IOD),
     "shoulders": _op_shoulders,
+    "body": functools.partial(_op_shoulders, whole=True),
     "scan_holes": _op_scan_holes,
     "split": _op_split,
     "mixed_winding": _op_mixed_winding,
