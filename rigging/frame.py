@@ -36,6 +36,53 @@ WIDE_SEARCH_PIXELS = 384
 WIDE_SEARCH_RESIDUAL_IOD = 0.045
 WIDE_CANDIDATES = 8
 
+#: Where the best placement fits worse than this (ICP residual over the IOD; right frames fit to
+#: 0.01-0.03, a 2k decimation's up to 0.046), the target is searched again turned to each of the
+#: other 23 axis-aligned orientations (:data:`_AXIS_TURNS`; 0: off): a face turned beyond the
+#: yaws' reach, upside down (it fit at 0.044 and was rigged upside down with no warning) or in a
+#: Z-up file.
+ORIENT_SEARCH_RESIDUAL_IOD = 0.035
+#: ... or than this share of the target's median edge (in IODs), if more: a coarse mesh's right
+#: frame fits less closely (2k decimations: edges 0.11 IOD, residuals up to 0.046; measured
+#: residual over edge at most 0.55 on 240 fresh targets of 6 variants, seeds 15920-15959).
+ORIENT_EDGE_SHARE = 0.6
+
+
+def _orient_bar(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray, sim: Similarity) -> float:
+    """The residual (reference units) over which :func:`align_to_reference` tries the other axis
+    turns, for the target ``(vertices, faces)`` placed by ``sim``."""
+    sub = faces[:: max(1, len(faces) // 2000)]
+    edge = float(np.median(np.linalg.norm(vertices[sub] - vertices[np.roll(sub, 1, axis=1)], axis=2))) if len(sub) else 0.0
+    return max(ORIENT_SEARCH_RESIDUAL_IOD * template.iod, ORIENT_EDGE_SHARE * edge * sim.scale)
+
+
+def _axis_turns() -> list[np.ndarray]:
+    """The 23 rotations other than the identity that map the axes onto axes (signed permutations of
+    determinant 1), the likeliest first: half turns about Y (a face looking down -Z) and Z (upside
+    down), quarter turns about X (Z up), about Y, about Z, then the rest."""
+    import itertools
+
+    def rot(axis: int, quarter: int) -> np.ndarray:
+        a = np.pi / 2 * quarter
+        c, s_ = round(np.cos(a)), round(np.sin(a))
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        m = np.eye(3)
+        m[i, i], m[i, j], m[j, i], m[j, j] = c, -s_, s_, c
+        return m
+
+    first = [rot(1, 2), rot(2, 2), rot(0, 1), rot(0, 3), rot(1, 1), rot(1, 3), rot(2, 1), rot(2, 3), rot(0, 2)]
+    out = list(first)
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1, -1), repeat=3):
+            m = np.zeros((3, 3))
+            m[range(3), perm] = signs
+            if np.linalg.det(m) > 0 and not np.allclose(m, np.eye(3)) and not any(np.allclose(m, o) for o in out):
+                out.append(m)
+    return out
+
+
+_AXIS_TURNS = _axis_turns()
+
 #: Candidate IOD sizes in search-image pixels (log-spaced), from a bust to a tightly cropped face.
 SEARCH_IOD_PX = np.geomspace(8.0, 68.0, 13)
 
@@ -519,9 +566,11 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     subn = None if ref_normals is None else ref_normals[pick]
     c = vertices.mean(0)
 
-    def placements(yaw: float, pixels: int = SEARCH_PIXELS) -> list:
+    def placements(yaw: float, pixels: int = SEARCH_PIXELS, base: np.ndarray | None = None) -> list:
         a = np.radians(yaw)
         rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        if base is not None:
+            rot = rot @ base
         turn = Similarity(1.0, rot, c - rot @ c)
         loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn, pixels=pixels)
         return [(score, init.compose(turn)) for score, init in loc.candidates]
@@ -565,6 +614,16 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             wide += 1
             if best_residual() <= EARLY_ACCEPT_IOD * template.iod:
                 break
+    turns = 0
+    if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD and best_residual() > _orient_bar(template, vertices, faces,
+                                                                                     min(fitted, key=lambda c: c[1])[0]):
+        # Still a poor fit: the face may look along another axis (a Z-up export, a face looking
+        # down -Z, upside down): the other 23 axis-aligned turns, the likeliest first.
+        for base in _AXIS_TURNS:
+            fit(placements(0.0, base=base)[:CANDIDATES])
+            turns += 1
+            if best_residual() <= EARLY_ACCEPT_IOD * template.iod:
+                break
     best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
     if axis_rank and subn is not None and len(fitted) > 1:
         best = _rank_by_axis_fit(fitted, best, sub, subn, pts, tn)
@@ -573,4 +632,4 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         sim, res = refine_similarity(ref_points, pts, sim, iterations=polish_iterations, with_rotation=with_rotation,
                                      tree=tree, ref_normals=ref_normals, target_normals=tn)
     return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation),
-                 "yaws_searched": yaws, "wide_searches": wide}
+                 "yaws_searched": yaws, "wide_searches": wide, "turns_searched": turns}

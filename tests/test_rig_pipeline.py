@@ -110,6 +110,27 @@ def test_holes_and_extra_parts(faces, reference):
     assert r.report["rigid_parts"]
 
 
+@pytest.mark.parametrize("turn", ["z_up", "looks_down_minus_z", "upside_down"])
+def test_a_face_along_another_axis_is_turned_to_frontal(faces, reference, turn):
+    """A face in a Z-up file (looking down -Y), one looking down -Z, and one upside down: the face
+    search tries the 23 other axis-aligned orientations when nothing fits (the upside-down face had
+    fit at 0.044 IOD, rigged upside down with no warning; the others at 77-183 % FP error), and the
+    report warns that the face was turned; a frontal face never pays for that search."""
+    from rigging.pipeline import rig
+
+    face = faces[0]
+    rot = {"z_up": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),
+           "looks_down_minus_z": np.diag([-1.0, 1.0, -1.0]),
+           "upside_down": np.diag([-1.0, -1.0, 1.0])}[turn]
+    r = rig(_mesh(face.vertices @ rot.T, face.faces), reference)
+    assert _err(r.rig.fp_positions, face.fp_true @ rot.T) < FP_ERROR_BOUND
+    assert r.report["frame"]["turns_searched"] >= 1
+    assert abs(r.report["frame"]["rotation_deg"] - (90 if turn == "z_up" else 180)) < 10
+    assert any("turned" in w for w in r.report["warnings"])
+    frontal = rig(_mesh(face.vertices, face.faces), reference)
+    assert frontal.report["frame"]["turns_searched"] == 0 and frontal.report["frame"]["wide_searches"] == 0
+
+
 def test_a_whole_body_is_searched_for_its_face(reference):
     """A whole MakeHuman figure (its face about a twenty-seventh of its height, 3.6 pixels per IOD
     on the face search's image): no placement fits at first (the chest and belly match the
