@@ -46,6 +46,10 @@ ORIENT_SEARCH_RESIDUAL_IOD = 0.035
 #: frame fits less closely (2k decimations: edges 0.11 IOD, residuals up to 0.046; measured
 #: residual over edge at most 0.55 on 240 fresh targets of 6 variants, seeds 15920-15959).
 ORIENT_EDGE_SHARE = 0.6
+#: Placements fitted per turn and yaw (3 found 10 of 20 faces turned from -Z or Z-up by a further
+#: 20 degrees about a random axis, 8 all 20; 54 random turns within 20, 30, 40, 50 degrees of an
+#: axis-aligned one, seeds 16030-16032: 18, 15, 12, 13 of 18).
+TURN_CANDIDATES = 8
 
 
 def _orient_bar(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray, sim: Similarity) -> float:
@@ -615,15 +619,27 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             if best_residual() <= EARLY_ACCEPT_IOD * template.iod:
                 break
     turns = 0
-    if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD and best_residual() > _orient_bar(template, vertices, faces,
-                                                                                     min(fitted, key=lambda c: c[1])[0]):
-        # Still a poor fit: the face may look along another axis (a Z-up export, a face looking
-        # down -Z, upside down): the other 23 axis-aligned turns, the likeliest first.
-        for base in _AXIS_TURNS:
-            fit(placements(0.0, base=base)[:CANDIDATES])
-            turns += 1
-            if best_residual() <= EARLY_ACCEPT_IOD * template.iod:
-                break
+    if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD:
+        lead = min(fitted, key=lambda c: c[1])
+        bar = _orient_bar(template, vertices, faces, lead[0])
+        if lead[1] > bar:
+            # The best placement may only need more iterations (a face turned 20 degrees about an
+            # oblique axis converges slowly): fit it on before searching further.
+            sim2, res2 = refine_similarity(sub, pts, lead[0], iterations=2 * FIT_ITERATIONS, with_rotation=True,
+                                           tree=tree, ref_normals=subn, target_normals=tn)
+            fitted.append((sim2, res2, lead[2]))
+        if best_residual() > bar:
+            # Still a poor fit: the face may look along another axis (a Z-up export, a face looking
+            # down -Z, upside down): the other 23 axis-aligned turns, the likeliest first, each as
+            # given and turned by +-TRY_YAW_DEG.
+            for base in _AXIS_TURNS:
+                for yaw in (0.0, -TRY_YAW_DEG, TRY_YAW_DEG):
+                    fit(placements(yaw, base=base)[:TURN_CANDIDATES])
+                    turns += 1
+                    if best_residual() <= bar:  # as good as a face that needs no search
+                        break
+                if best_residual() <= bar:
+                    break
     best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
     if axis_rank and subn is not None and len(fitted) > 1:
         best = _rank_by_axis_fit(fitted, best, sub, subn, pts, tn)
