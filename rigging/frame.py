@@ -576,10 +576,15 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         if base is not None:
             rot = rot @ base
         turn = Similarity(1.0, rot, c - rot @ c)
-        loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn, pixels=pixels)
+        try:
+            loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn, pixels=pixels)
+        except ValueError as exc:
+            failures.append(str(exc))
+            return []  # nothing to match from this side
         return [(score, init.compose(turn)) for score, init in loc.candidates]
 
     fitted: list = []  # (similarity, residual, NCC score) of every placement fitted
+    failures: list = []  # why a side had nothing to match
 
     def fit(batch: list) -> None:
         # Every placement gets FIT_FIRST_ITERATIONS; only those then within FIT_KEEP_FACTOR of the
@@ -597,7 +602,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             fitted.append((sim, res, score))
 
     def best_residual() -> float:
-        return min(c[1] for c in fitted)
+        return min((c[1] for c in fitted), default=np.inf)
 
     cands = [placements(0.0)]
     fit(cands[0][:CANDIDATES])
@@ -620,9 +625,9 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
                 break
     turns = 0
     if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD:
-        lead = min(fitted, key=lambda c: c[1])
-        bar = _orient_bar(template, vertices, faces, lead[0])
-        if lead[1] > bar:
+        lead = min(fitted, key=lambda c: c[1], default=None)
+        bar = ORIENT_SEARCH_RESIDUAL_IOD * template.iod if lead is None else _orient_bar(template, vertices, faces, lead[0])
+        if lead is not None and lead[1] > bar:
             # The best placement may only need more iterations (a face turned 20 degrees about an
             # oblique axis converges slowly): fit it on before searching further.
             sim2, res2 = refine_similarity(sub, pts, lead[0], iterations=2 * FIT_ITERATIONS, with_rotation=True,
@@ -640,6 +645,20 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
                         break
                 if best_residual() <= bar:
                     break
+            if WIDE_SEARCH_PIXELS and best_residual() > bar:
+                # A whole figure lying along another axis (a Z-up export of a body): its height is
+                # its longest extent; the turns that stand that axis up, on the finer image.
+                longest = int(np.argmax(np.ptp(pts, axis=0)))
+                for base in _AXIS_TURNS:
+                    if abs(base[1, longest]) < 0.5:
+                        continue
+                    fit(placements(0.0, WIDE_SEARCH_PIXELS, base=base)[:WIDE_CANDIDATES])
+                    wide += 1
+                    turns += 1
+                    if best_residual() <= bar:
+                        break
+    if not fitted:
+        raise ValueError(failures[0] if failures else "no placement of the face template fits the mesh")
     best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
     if axis_rank and subn is not None and len(fitted) > 1:
         best = _rank_by_axis_fit(fitted, best, sub, subn, pts, tn)

@@ -131,21 +131,25 @@ def test_a_face_along_another_axis_is_turned_to_frontal(faces, reference, turn):
     assert frontal.report["frame"]["turns_searched"] == 0 and frontal.report["frame"]["wide_searches"] == 0
 
 
-def test_a_whole_body_is_searched_for_its_face(reference):
+@pytest.mark.parametrize("z_up", [False, True])
+def test_a_whole_body_is_searched_for_its_face(reference, z_up):
     """A whole MakeHuman figure (its face about a twenty-seventh of its height, 3.6 pixels per IOD
     on the face search's image): no placement fits at first (the chest and belly match the
     template better), and the search runs again on a finer image (rigging.frame.WIDE_SEARCH_PIXELS).
     Measured on 48 bodies (seeds 16000-16015 in m, mm moved, cm rotated): FP error 1.73 % at the
-    median, 3.81 % at most; all 48 over 100 % before."""
+    median, 3.81 % at most; all 48 over 100 % before. Lying along Z (a Z-up export of the figure),
+    the turns that stand its longest extent up are searched on the finer image too (measured on 5
+    bodies x Z up, looking down -Z, lying along X: 0.7-2.4 %, 3.4-3.9 s)."""
     from rigging.pipeline import rig
     from tools.evalfaces import FIXTURE_UNITS, eval_set
 
     face = next(iter(eval_set([16001], ["body/mm_moved"], reference=reference, units=FIXTURE_UNITS)))
     assert len(face.vertices) > 13000
-    r = rig(_mesh(face.vertices, face.faces), reference)
+    turn = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]) if z_up else np.eye(3)
+    r = rig(_mesh(face.vertices @ turn.T, face.faces), reference)
     assert r.report["frame"]["wide_searches"] >= 1
-    assert _err(r.rig.fp_positions, face.fp_true) < FP_ERROR_BOUND
-    assert not r.report["warnings"]
+    assert _err(r.rig.fp_positions, face.fp_true @ turn.T) < FP_ERROR_BOUND
+    assert len(r.report["warnings"]) == int(z_up)  # "the face was turned 90 degrees ..."
     far = np.linalg.norm(face.vertices - face.fp_true.mean(0), axis=1) > 3 * face.iod_true
     assert (r.rig.joints[far, 0] == 0).all() and np.allclose(r.rig.weights[far, 0], 1.0)  # the body: head
 
