@@ -41,7 +41,7 @@ from rigging.kdtree import KDTree
 from rigging.landmarks import find_landmarks, source_steps
 from rigging.mesh import face_components, weld_map
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
-from rigging.refine import MeshWarp, adopt_patch_caches, face_submesh, mesh_nicp, patch_caches, smooth_warp
+from rigging.refine import MeshWarp, _median_edge, adopt_patch_caches, face_submesh, mesh_nicp, patch_caches, smooth_warp
 from rigging.reference import registration_rig
 from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
 
@@ -188,6 +188,30 @@ class _RefCache:
         #: How the next rig() call gets these data: "built" (here), "disk" (:meth:`restore`) or
         #: "memory" (once a call has used them).
         self.source = "built"
+
+    @functools.cached_property
+    def mouth_open(self) -> np.ndarray | None:
+        """(n_ref, 3) displacement of the reference's vertices under MakeHuman's mouth-open unit at
+        full strength, through the reference's own skinning (its FPs moved, the weights carrying
+        them); None for a reference other than the built-in one."""
+        from rigging.reference import expression_units, is_builtin, is_registration_template, load_reference
+
+        if not (is_builtin(self.ref) or is_registration_template(self.ref)):
+            return None
+        names, units = expression_units()
+        if MOUTH_OPEN_UNIT not in names:
+            return None
+        off = units[names.index(MOUTH_OPEN_UNIT)] * (self.iod / load_reference().iod)  # the units' face's IOD
+        return self.dense[:, 1:] @ off
+
+    @functools.cached_property
+    def mouth_gaps(self) -> np.ndarray | None:
+        """:func:`mouth_gap` of the reference opened by each of MOUTH_OPEN_STRENGTHS (increasing)."""
+        if self.mouth_open is None:
+            return None
+        g = [mouth_gap(self.ref.vertices + a * self.mouth_open, self.ref.faces, self.ref.fp_positions, self.iod)
+             for a in MOUTH_OPEN_STRENGTHS]
+        return np.maximum.accumulate(np.asarray(g))
 
     @functools.cached_property
     def locator(self) -> SurfaceLocator:
@@ -391,6 +415,72 @@ def _winds_inward(v: np.ndarray, f: np.ndarray) -> bool:
     return float(np.einsum("ij,ij->i", a - o, cross3(b - o, c - o)).sum()) < 0
 
 
+#: A target whose mouth is open (a scan, a sculpt, a face caught mid-word): the refinement starts
+#: from the reference with its mouth opened as much, by MakeHuman's mouth-open unit through the
+#: reference's own skinning (:func:`_mouth_opening`); the FPs and weights are carried through the
+#: reference's triangles as for a closed mouth. On 8 fresh faces with the unit at full strength, FP
+#: error 9.66 % -> 1.65 % at the median (lower lip FPs 40 % IOD off before, jaw 30-44 %).
+MOUTH_OPEN_UNIT = "mouth-open"
+#: The opening is read from the midline profile below the upper lip: the height of the run that
+#: lies MOUTH_GAP_DEPTH_IOD behind the upper lip's front (the mouth's inside, or no surface at
+#: all), starting within MOUTH_GAP_START_IOD of it, against the same height on the reference opened
+#: by each of MOUTH_OPEN_STRENGTHS (0.004, 0.084, 0.165, 0.245, 0.333 IOD at 0, 0.25, ... 1); an
+#: opening under MOUTH_GAP_MIN_IOD is a closed mouth (the reference's slit reads 0.004, closed
+#: generated faces 0-0.007; a fifth of the unit 0.05-0.06).
+MOUTH_GAP_DEPTH_IOD = 0.3
+MOUTH_GAP_START_IOD = 0.25
+MOUTH_GAP_SIDE_IOD = 0.12
+MOUTH_GAP_MIN_IOD = 0.03
+#: ... or under this many of the mesh's median edges, if more (a 2k decimation's slit, its edges
+#: 0.11 IOD long, read up to 0.045 on 240 fresh closed mouths).
+MOUTH_GAP_MIN_EDGES = 0.5
+MOUTH_OPEN_STRENGTHS = tuple(np.round(np.linspace(0.0, 1.25, 11), 3))
+#: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
+#: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median
+#: 1.86 -> 1.65 %, max 7.88 -> 3.10 %: the traced line put the corners 17-21 % IOD off).
+MOUTH_OPEN_LOCKS = False
+
+
+def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float) -> float:
+    """How far the mouth is open (IOD), in the reference frame with the reference's FPs ``fp``: on
+    the midline profile below the upper lip and on two beside it (MOUTH_GAP_SIDE_IOD to either
+    side), the height of the run lying MOUTH_GAP_DEPTH_IOD behind the upper lip's front (or with no
+    surface) that starts within MOUTH_GAP_START_IOD of it; the median of the three (a coarse
+    mesh's notch in the slit opens one column, an open mouth all three)."""
+    from rigging.features import PIXEL_IOD, vertical_profile
+
+    top = fp[fp_index("lip_upper_mid"), 1] + 0.03 * iod
+    head = max(1, int(0.06 / PIXEL_IOD))
+    gaps = []
+    for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD):
+        z = vertical_profile(vertices, faces, fp[fp_index("nose_tip"), 0] + dx * iod, top, top - 0.9 * iod, iod)
+        if z is None or not np.isfinite(z[:head]).any():
+            gaps.append(0.0)
+            continue
+        front = np.nanmax(z[:head])
+        with np.errstate(invalid="ignore"):
+            deep = ~(z > front - MOUTH_GAP_DEPTH_IOD * iod)  # NaN (no surface) counts as deep
+        idx = np.flatnonzero(deep)
+        if len(idx) == 0 or idx[0] * PIXEL_IOD > MOUTH_GAP_START_IOD:
+            gaps.append(0.0)
+            continue
+        ends = np.flatnonzero(~deep[idx[0]:])
+        gaps.append((int(ends[0]) if len(ends) else len(z) - idx[0]) * PIXEL_IOD)
+    return float(np.median(gaps))
+
+
+def _mouth_opening(rc: "_RefCache", v: np.ndarray, f: np.ndarray, iod: float) -> float:
+    """The share of the mouth-open unit whose opening (:func:`mouth_gap`) matches the target's
+    (in the reference frame), interpolated; 0 for a closed mouth or a reference without the unit."""
+    curve = rc.mouth_gaps
+    if curve is None:
+        return 0.0
+    g = mouth_gap(v, f, rc.ref.fp_positions, iod)
+    if g < max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * _median_edge(v, f) / iod):
+        return 0.0
+    return float(np.interp(g, curve, MOUTH_OPEN_STRENGTHS))
+
+
 def _anchor_shares(n_fp: int, n_eye: int, eye_ratio: float) -> np.ndarray:
     """Anchor weights for :func:`mesh_nicp` (which divides the schedule's weight by the anchor
     count) so that the FP anchors together weigh what they would alone and the eye anchors together
@@ -572,6 +662,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     used_s = used_vertices(fs, len(v))
     feature_info: dict = {}
     moved, locked_pos, reanchor = np.zeros(0, dtype=np.int64), np.zeros((0, 3)), False
+    mouth_open = 0.0
     n_eyes = 0
     if paper:
         if n_land >= 4:
@@ -587,6 +678,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         w3, inl3 = fit_robust_warp(anchors_s, anchors_t, smoothing=0.02) if len(anchors_s) else (None, None)
         if w3 is not None and inl3 is not None:
             anchors_s, anchors_t = anchors_s[inl3], anchors_t[inl3]
+        # An open mouth: the refinement starts from the reference with its mouth opened as much.
+        mouth_open = _mouth_opening(rc, v, fs, iod) if not paper else 0.0
         # Target face samples for the refinement: skin near the landmark-warped reference face.
         rp = ref.vertices[rc.icp_vertices]
         approx = w3(rp) if w3 is not None else rp
@@ -602,7 +695,13 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             vs = v[used_s]
             cand = used_s[((vs >= lo) & (vs <= hi)).all(1)]
             tp, tn = v[cand], tn_v[cand]
-        dd, _ = KDTree(approx).query(tp)
+        near_to = approx if not mouth_open else np.vstack([approx, rp + mouth_open * rc.mouth_open[rc.icp_vertices]])
+        if mouth_open and len(used_s) >= VERTEX_SAMPLES_FROM:
+            lo, hi = near_to.min(0) - 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod, near_to.max(0) + 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod
+            vs = v[used_s]
+            cand = used_s[((vs >= lo) & (vs <= hi)).all(1)]
+            tp, tn = v[cand], tn_v[cand]
+        dd, _ = KDTree(near_to).query(tp)
         near = dd < TARGET_SAMPLE_RADIUS_IOD * iod
         tp, tn = tp[near], tn[near]
         if len(tp) > TARGET_SAMPLES:
@@ -613,6 +712,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # Dense non-rigid ICP of the reference face mesh from the similarity frame (a start at the
         # landmark warp measured worse: 4.2 % against 2.8 % median FP error on dev faces).
         fv, ff, f_ids = rc.patch
+        x0 = fv if not mouth_open else fv + mouth_open * rc.mouth_open[np.unique(ref.faces[f_ids])]
         # The eye openings' rims, found on both, hold the lids' margins together (rigging.eyes) in
         # the refinement's last rounds: the first ones put the reference's rims near the target's.
         k_last = REFINE_SCHEDULE[-1][2]
@@ -625,17 +725,20 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # refinement is the anchored one (ANCHORED_SCHEDULE, the locked FPs and the eye rims as
         # anchors), so that the weights follow the features as the FPs do.
         k_lock = min(LOCK_AFTER_ROUNDS, len(head))
-        xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
+        xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                 tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[:k_lock]),
                                 exact_last=False)
         so_far = MeshWarp(fv, ff, xdef, cache=True)
         fp_est = tloc.query(so_far(ref.fp_positions))[0]
-        fp_lock, locked = lock_features(v, fs, fp_est, iod, info=feature_info, line_offset=rc.line_offset)
+        if mouth_open and not MOUTH_OPEN_LOCKS:
+            fp_lock, locked = fp_est, {}
+        else:
+            fp_lock, locked = lock_features(v, fs, fp_est, iod, info=feature_info, line_offset=rc.line_offset)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         locked_pos = tloc.query(fp_lock[moved])[0] if len(moved) else np.zeros((0, 3))
         reanchor = bool(len(moved)) and np.linalg.norm(locked_pos - fp_est[moved], axis=1).max() > REANCHOR_IOD * iod
         if not reanchor and k_lock < len(head):
-            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
+            xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                     tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[k_lock:]),
                                     exact_last=False, start=xdef)
             so_far = MeshWarp(fv, ff, xdef, cache=True)
@@ -646,12 +749,12 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             eye_s, eye_t = rim_anchors(rc.eye_rims, tar_rims, so_far)
         if reanchor:
             a_w = ANCHORED_SCHEDULE[0][1]
-            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[moved], eye_s]),
+            xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[moved], eye_s]),
                                     np.vstack([locked_pos, eye_t]), iod, tar_vertex_normals=tn_v,
                                     schedule=ANCHORED_SCHEDULE, start=xdef,
                                     anchor_weights=_anchor_shares(len(moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w))
         else:
-            xdef, resid = mesh_nicp(fv, ff, fv.copy(), tloc, fnorm, tp, tn, eye_s, eye_t, iod, tar_vertex_normals=tn_v,
+            xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, eye_s, eye_t, iod, tar_vertex_normals=tn_v,
                                     start=xdef, schedule=tuple((a, EYE_ANCHOR_WEIGHT if len(eye_s) else b, 1)
                                                                for a, b in tail))
         fwd, inv = _refined_warps(fv, ff, xdef, iod)
@@ -760,6 +863,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "projection": projection,
         "eye_openings": int(n_eyes),
         "reanchored": bool(reanchor),
+        "mouth_open": float(mouth_open),
         "holes_filled": int(n_holes),
         "triangles_turned": int(n_turned),
         "stray_vertices": int(len(stray)),

@@ -70,6 +70,11 @@ def registration_rig(rig: Rig) -> Rig:
     return _template() if is_builtin(rig) else rig
 
 
+def is_registration_template(rig: Rig) -> bool:
+    """Whether ``rig`` is the built-in reference's registration rig (:func:`registration_rig`)."""
+    return rig is _template()
+
+
 #: The built-in sample face (a MakeHuman variant, CC0; tools/build_sample.py) and its true FPs.
 SAMPLE_PATH = REFERENCE_PATH.with_name("sample_face.obj")
 SAMPLE_TRUTH_PATH = REFERENCE_PATH.with_name("sample_face_truth.json")

@@ -131,6 +131,26 @@ def test_a_face_along_another_axis_is_turned_to_frontal(faces, reference, turn):
     assert frontal.report["frame"]["turns_searched"] == 0 and frontal.report["frame"]["wide_searches"] == 0
 
 
+@pytest.mark.parametrize("strength", [0.0, 0.6])
+def test_an_open_mouth_is_opened_on_the_reference(faces, reference, strength):
+    """A face with its mouth open (MakeHuman's mouth-open unit at 0.6): the opening is read from the
+    midline profile (report ``mouth_open``) and the refinement starts from the reference opened as
+    much, so the lower lip and jaw FPs follow (measured on 8 fresh faces at full strength: FP error
+    10.0 -> 1.64 % at the median, weight error 0.116 -> 0.044, lip bleed 132 -> 0); a closed mouth
+    reads 0 and is rigged as before."""
+    from bench.rig_bench import lip_bleed
+    from rigging.pipeline import rig
+
+    face = faces[0]
+    v = face.vertices + strength * (face.expressions["mouth-open"] - face.vertices)
+    true = face.fp_true + strength * face.fp_expression_offsets["mouth-open"]
+    r = rig(_mesh(v, face.faces), reference)
+    assert abs(r.report["mouth_open"] - strength) < 0.2
+    assert (r.report["mouth_open"] == 0.0) == (strength == 0.0)
+    assert _err(r.rig.fp_positions, true) < 0.035
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
+
+
 @pytest.mark.parametrize("z_up", [False, True])
 def test_a_whole_body_is_searched_for_its_face(reference, z_up):
     """A whole MakeHuman figure (its face about a twenty-seventh of its height, 3.6 pixels per IOD
