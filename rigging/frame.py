@@ -26,9 +26,9 @@ from rigging.rbf import Similarity, fit_similarity
 #: that fills a sixth of the image (a bust with shoulders) at 25 px per IOD.
 SEARCH_PIXELS = 96
 
-#: Where no placement fits (RETRY_RESIDUAL_IOD), the search runs again on an image this many pixels
-#: across (0: off): a face that is a small part of the mesh (a whole body: its IOD about a
-#: twenty-seventh of its height, 3.6 of SEARCH_PIXELS' pixels) at SEARCH_IOD_PX's sizes.
+#: Where no placement fits well (WIDE_SEARCH_RESIDUAL_IOD), the search runs again on an image this
+#: many pixels across (0: off): a face that is a small part of the mesh (a whole body: its IOD about
+#: a twenty-seventh of its height, 3.6 of SEARCH_PIXELS' pixels) at SEARCH_IOD_PX's sizes.
 WIDE_SEARCH_PIXELS = 384
 #: ... where the best placement fits worse than this (ICP residual over the IOD), and fits this
 #: many of its best placements per yaw (a body's chest and belly match the template better than its

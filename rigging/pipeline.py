@@ -418,13 +418,15 @@ def _winds_inward(v: np.ndarray, f: np.ndarray) -> bool:
 #: A target whose mouth is open (a scan, a sculpt, a face caught mid-word): the refinement starts
 #: from the reference with its mouth opened as much, by MakeHuman's mouth-open unit through the
 #: reference's own skinning (:func:`_mouth_opening`); the FPs and weights are carried through the
-#: reference's triangles as for a closed mouth. On 8 fresh faces with the unit at full strength, FP
-#: error 9.66 % -> 1.65 % at the median (lower lip FPs 40 % IOD off before, jaw 30-44 %).
+#: reference's triangles as for a closed mouth. Fresh faces with the unit at full strength (seeds
+#: 16050-16057, 16060-16067): FP error 9.66 -> 1.52 % and 10.02 -> 1.64 % at the median (lower lip
+#: FPs 40 % IOD off before, jaw 30-44 %), weight error 0.116 -> 0.049 and 0.044, lip bleed 152 -> 0
+#: and 132 -> 0; at half strength 5.4 -> 1.5 %.
 MOUTH_OPEN_UNIT = "mouth-open"
 #: The opening is read from the midline profile below the upper lip: the height of the run that
 #: lies MOUTH_GAP_DEPTH_IOD behind the upper lip's front (the mouth's inside, or no surface at
 #: all), starting within MOUTH_GAP_START_IOD of it, against the same height on the reference opened
-#: by each of MOUTH_OPEN_STRENGTHS (0.004, 0.084, 0.165, 0.245, 0.333 IOD at 0, 0.25, ... 1); an
+#: by each of MOUTH_OPEN_STRENGTHS (0.004, 0.084, 0.161, 0.234, 0.312 IOD at 0, 0.25, ... 1); an
 #: opening under MOUTH_GAP_MIN_IOD is a closed mouth (the reference's slit reads 0.004, closed
 #: generated faces 0-0.007; a fifth of the unit 0.05-0.06).
 MOUTH_GAP_DEPTH_IOD = 0.3
@@ -451,9 +453,14 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
 
     top = fp[fp_index("lip_upper_mid"), 1] + 0.03 * iod
     head = max(1, int(0.06 / PIXEL_IOD))
+    x0 = fp[fp_index("nose_tip"), 0]
+    # the triangles near the three columns, once (vertical_profile selects again among them)
+    v = vertices
+    near = (np.abs(v[:, 0] - x0) < (MOUTH_GAP_SIDE_IOD + 0.06) * iod) & (v[:, 1] < top + 0.06 * iod) & (v[:, 1] > top - 0.96 * iod)
+    faces = faces[near[faces].any(1)]
     gaps = []
     for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD):
-        z = vertical_profile(vertices, faces, fp[fp_index("nose_tip"), 0] + dx * iod, top, top - 0.9 * iod, iod)
+        z = vertical_profile(vertices, faces, x0 + dx * iod, top, top - 0.9 * iod, iod) if len(faces) else None
         if z is None or not np.isfinite(z[:head]).any():
             gaps.append(0.0)
             continue
@@ -472,13 +479,12 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
 def _mouth_opening(rc: "_RefCache", v: np.ndarray, f: np.ndarray, iod: float) -> float:
     """The share of the mouth-open unit whose opening (:func:`mouth_gap`) matches the target's
     (in the reference frame), interpolated; 0 for a closed mouth or a reference without the unit."""
-    curve = rc.mouth_gaps
-    if curve is None:
+    if rc.mouth_open is None:
         return 0.0
     g = mouth_gap(v, f, rc.ref.fp_positions, iod)
     if g < max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * _median_edge(v, f) / iod):
         return 0.0
-    return float(np.interp(g, curve, MOUTH_OPEN_STRENGTHS))
+    return float(np.interp(g, rc.mouth_gaps, MOUTH_OPEN_STRENGTHS))  # the curve built when first needed
 
 
 def _anchor_shares(n_fp: int, n_eye: int, eye_ratio: float) -> np.ndarray:
