@@ -30,8 +30,9 @@ SEARCH_PIXELS = 96
 #: many pixels across (0: off): a face that is a small part of the mesh (a whole body: its IOD about
 #: a twenty-seventh of its height, 3.6 of SEARCH_PIXELS' pixels) at SEARCH_IOD_PX's sizes.
 WIDE_SEARCH_PIXELS = 384
-#: ... where the best placement fits worse than this (ICP residual over the IOD), and fits this
-#: many of its best placements per yaw (a body's chest and belly match the template better than its
+#: ... where the best placement fits worse than this (ICP residual over the IOD; or than
+#: :data:`ORIENT_EDGE_SHARE` of the mesh's median edge, if more: a 1k-triangle face's right frame
+#: fits at 0.051, its edges 0.16 IOD), and fits this many of its best placements per yaw (a body's chest and belly match the template better than its
 #: face, at other scales: the face ranked 4th and 5th on seed 15992's).
 WIDE_SEARCH_RESIDUAL_IOD = 0.045
 WIDE_CANDIDATES = 8
@@ -615,7 +616,11 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     if best_residual() > RETRY_RESIDUAL_IOD * template.iod:
         fit([p for per_yaw in cands for p in per_yaw[CANDIDATES:]])
     wide = 0
-    if WIDE_SEARCH_PIXELS and best_residual() > WIDE_SEARCH_RESIDUAL_IOD * template.iod:
+    lead = min(fitted, key=lambda c: c[1], default=None)
+    wide_bar = WIDE_SEARCH_RESIDUAL_IOD * template.iod
+    if lead is not None:
+        wide_bar = max(wide_bar, _orient_bar(template, vertices, faces, lead[0]))
+    if WIDE_SEARCH_PIXELS and best_residual() > wide_bar:
         # Still no fit: the face may be a small part of the mesh (a whole body, a scene): search
         # again on a finer image of the whole extent.
         for yaw in ((0.0, -TRY_YAW_DEG, TRY_YAW_DEG) if with_rotation else (0.0,)):
