@@ -620,10 +620,12 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     wide_bar = WIDE_SEARCH_RESIDUAL_IOD * template.iod
     if lead is not None:
         wide_bar = max(wide_bar, _orient_bar(template, vertices, faces, lead[0]))
-    if WIDE_SEARCH_PIXELS and best_residual() > wide_bar:
+    if WIDE_SEARCH_PIXELS and with_rotation and best_residual() > wide_bar:
         # Still no fit: the face may be a small part of the mesh (a whole body, a scene): search
-        # again on a finer image of the whole extent.
-        for yaw in ((0.0, -TRY_YAW_DEG, TRY_YAW_DEG) if with_rotation else (0.0,)):
+        # again on a finer image of the whole extent. (Not for the paper method's frame, which
+        # fits without rotation and so fits more coarsely: it would search wide for a fifth of
+        # ordinary faces.)
+        for yaw in (0.0, -TRY_YAW_DEG, TRY_YAW_DEG):
             fit(placements(yaw, WIDE_SEARCH_PIXELS)[:WIDE_CANDIDATES])
             wide += 1
             if best_residual() <= EARLY_ACCEPT_IOD * template.iod:
