@@ -51,6 +51,10 @@ ORIENT_EDGE_SHARE = 0.6
 #: 20 degrees about a random axis, 8 all 20; 54 random turns within 20, 30, 40, 50 degrees of an
 #: axis-aligned one, seeds 16030-16032: 18, 15, 12, 13 of 18).
 TURN_CANDIDATES = 8
+#: The first this many turns (:data:`_AXIS_TURNS`, as given) are tried before the wide search: a
+#: 12k head in a Z-up file or upside down rigged in 0.61-0.69 s instead of 1.36-1.57 s; a whole
+#: body pays 0.73-0.87 -> 0.82-0.98 s (seeds 16001-16003).
+QUICK_TURNS = 4
 
 
 def _orient_bar(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray, sim: Similarity) -> float:
@@ -615,11 +619,32 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         yaws = 3
     if best_residual() > RETRY_RESIDUAL_IOD * template.iod:
         fit([p for per_yaw in cands for p in per_yaw[CANDIDATES:]])
-    wide = 0
+    wide = turns = 0
+    done: set = set()  # (turn index, yaw) searched
+
+    def turned(k: int, yaw: float) -> None:
+        nonlocal turns
+        if (k, yaw) not in done:
+            done.add((k, yaw))
+            fit(placements(yaw, base=_AXIS_TURNS[k])[:TURN_CANDIDATES])
+            turns += 1
+
     lead = min(fitted, key=lambda c: c[1], default=None)
-    wide_bar = WIDE_SEARCH_RESIDUAL_IOD * template.iod
-    if lead is not None:
-        wide_bar = max(wide_bar, _orient_bar(template, vertices, faces, lead[0]))
+    bar = ORIENT_SEARCH_RESIDUAL_IOD * template.iod if lead is None else _orient_bar(template, vertices, faces, lead[0])
+    wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * template.iod, bar)
+    if with_rotation and lead is not None and lead[1] > bar:
+        # The best placement may only need more iterations (a face turned 20 degrees about an
+        # oblique axis converges slowly): fit it on before searching further.
+        sim2, res2 = refine_similarity(sub, pts, lead[0], iterations=2 * FIT_ITERATIONS, with_rotation=True,
+                                       tree=tree, ref_normals=subn, target_normals=tn)
+        fitted.append((sim2, res2, lead[2]))
+    if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD and best_residual() > wide_bar:
+        # The likeliest other orientations first, as given (cheap; a head in a Z-up file or
+        # looking down -Z is commoner than a whole body).
+        for k in range(QUICK_TURNS):
+            turned(k, 0.0)
+            if best_residual() <= bar:
+                break
     if WIDE_SEARCH_PIXELS and with_rotation and best_residual() > wide_bar:
         # Still no fit: the face may be a small part of the mesh (a whole body, a scene): search
         # again on a finer image of the whole extent. (Not for the paper method's frame, which
@@ -630,40 +655,29 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             wide += 1
             if best_residual() <= EARLY_ACCEPT_IOD * template.iod:
                 break
-    turns = 0
-    if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD:
-        lead = min(fitted, key=lambda c: c[1], default=None)
-        bar = ORIENT_SEARCH_RESIDUAL_IOD * template.iod if lead is None else _orient_bar(template, vertices, faces, lead[0])
-        if lead is not None and lead[1] > bar:
-            # The best placement may only need more iterations (a face turned 20 degrees about an
-            # oblique axis converges slowly): fit it on before searching further.
-            sim2, res2 = refine_similarity(sub, pts, lead[0], iterations=2 * FIT_ITERATIONS, with_rotation=True,
-                                           tree=tree, ref_normals=subn, target_normals=tn)
-            fitted.append((sim2, res2, lead[2]))
-        if best_residual() > bar:
-            # Still a poor fit: the face may look along another axis (a Z-up export, a face looking
-            # down -Z, upside down): the other 23 axis-aligned turns, the likeliest first, each as
-            # given and turned by +-TRY_YAW_DEG.
-            for base in _AXIS_TURNS:
-                for yaw in (0.0, -TRY_YAW_DEG, TRY_YAW_DEG):
-                    fit(placements(yaw, base=base)[:TURN_CANDIDATES])
-                    turns += 1
-                    if best_residual() <= bar:  # as good as a face that needs no search
-                        break
+    if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD and best_residual() > bar:
+        # Still a poor fit: the face may look along another axis (a Z-up export, a face looking
+        # down -Z, upside down): the other 23 axis-aligned turns, the likeliest first, each as
+        # given and turned by +-TRY_YAW_DEG, until one fits as well as a face that needs no search.
+        for k in range(len(_AXIS_TURNS)):
+            for yaw in (0.0, -TRY_YAW_DEG, TRY_YAW_DEG):
+                turned(k, yaw)
                 if best_residual() <= bar:
                     break
-            if WIDE_SEARCH_PIXELS and best_residual() > bar:
-                # A whole figure lying along another axis (a Z-up export of a body): its height is
-                # its longest extent; the turns that stand that axis up, on the finer image.
-                longest = int(np.argmax(np.ptp(pts, axis=0)))
-                for base in _AXIS_TURNS:
-                    if abs(base[1, longest]) < 0.5:
-                        continue
-                    fit(placements(0.0, WIDE_SEARCH_PIXELS, base=base)[:WIDE_CANDIDATES])
-                    wide += 1
-                    turns += 1
-                    if best_residual() <= bar:
-                        break
+            if best_residual() <= bar:
+                break
+        if WIDE_SEARCH_PIXELS and best_residual() > bar:
+            # A whole figure lying along another axis (a Z-up export of a body): its height is
+            # its longest extent; the turns that stand that axis up, on the finer image.
+            longest = int(np.argmax(np.ptp(pts, axis=0)))
+            for base in _AXIS_TURNS:
+                if abs(base[1, longest]) < 0.5:
+                    continue
+                fit(placements(0.0, WIDE_SEARCH_PIXELS, base=base)[:WIDE_CANDIDATES])
+                wide += 1
+                turns += 1
+                if best_residual() <= bar:
+                    break
     if not fitted:
         raise ValueError(failures[0] if failures else "no placement of the face template fits the mesh")
     best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
