@@ -434,8 +434,9 @@ MOUTH_GAP_START_IOD = 0.25
 MOUTH_GAP_SIDE_IOD = 0.12
 MOUTH_GAP_MIN_IOD = 0.03
 #: ... or under this many of the mesh's median edges, if more (a 2k decimation's slit, its edges
-#: 0.11 IOD long, read up to 0.045 on 240 fresh closed mouths).
-MOUTH_GAP_MIN_EDGES = 0.5
+#: 0.11 IOD long, read up to 0.045 on 240 fresh closed mouths, and 0.057 on one of the bench's,
+#: seed12016, which 0.5 edges took for a fifth of the unit: 1.8 -> 2.5 % FP error).
+MOUTH_GAP_MIN_EDGES = 0.75
 MOUTH_OPEN_STRENGTHS = tuple(np.round(np.linspace(0.0, 1.25, 11), 3))
 #: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
 #: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median
