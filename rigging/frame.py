@@ -32,8 +32,9 @@ SEARCH_PIXELS = 96
 WIDE_SEARCH_PIXELS = 384
 #: ... where the best placement fits worse than this (ICP residual over the IOD; or than
 #: :data:`ORIENT_EDGE_SHARE` of the mesh's median edge, if more: a 1k-triangle face's right frame
-#: fits at 0.051, its edges 0.16 IOD), and fits this many of its best placements per yaw (a body's chest and belly match the template better than its
-#: face, at other scales: the face ranked 4th and 5th on seed 15992's).
+#: fits at 0.051, its edges 0.16 IOD), and fits this many of its best placements per yaw (a
+#: body's chest and belly match the template better than its face, at other scales: the face
+#: ranked 4th and 5th on seed 15992's).
 WIDE_SEARCH_RESIDUAL_IOD = 0.045
 WIDE_CANDIDATES = 8
 
@@ -60,8 +61,9 @@ QUICK_TURNS = 4
 def _orient_bar(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray, sim: Similarity) -> float:
     """The residual (reference units) over which :func:`align_to_reference` tries the other axis
     turns, for the target ``(vertices, faces)`` placed by ``sim``."""
-    sub = faces[:: max(1, len(faces) // 2000)]
-    edge = float(np.median(np.linalg.norm(vertices[sub] - vertices[np.roll(sub, 1, axis=1)], axis=2))) if len(sub) else 0.0
+    from rigging.geometry import median_edge_length
+
+    edge = median_edge_length(vertices, faces)
     return max(ORIENT_SEARCH_RESIDUAL_IOD * template.iod, ORIENT_EDGE_SHARE * edge * sim.scale)
 
 

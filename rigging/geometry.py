@@ -229,6 +229,14 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return fn
 
 
+def median_edge_length(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Median edge length of the mesh ``(vertices, faces)`` (over at most ~2000 of its triangles)."""
+    if len(faces) == 0:
+        return 0.0
+    sub = faces[:: max(1, len(faces) // 2000)]
+    return float(np.median(np.linalg.norm(vertices[sub] - vertices[np.roll(sub, 1, axis=1)], axis=2)))
+
+
 def used_vertices(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     """Sorted indices of the vertices ``faces`` (m, 3) uses: ``np.unique(faces)`` in linear time."""
     return np.flatnonzero(np.bincount(np.asarray(faces).ravel(), minlength=n_vertices))

@@ -36,12 +36,13 @@ from rigging.features import lock_features, reference_line_offset
 from rigging.frame import (FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds,
                            make_template, scale_templates)
 from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
-                              loop_perimeter, orient_consistently, surface_samples, used_vertices, vertex_normals)
+                              loop_perimeter, median_edge_length, orient_consistently, surface_samples,
+                              used_vertices, vertex_normals)
 from rigging.kdtree import KDTree
 from rigging.landmarks import find_landmarks, source_steps
 from rigging.mesh import face_components, weld_map
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
-from rigging.refine import MeshWarp, _median_edge, adopt_patch_caches, face_submesh, mesh_nicp, patch_caches, smooth_warp
+from rigging.refine import MeshWarp, adopt_patch_caches, face_submesh, mesh_nicp, patch_caches, smooth_warp
 from rigging.reference import registration_rig
 from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
 
@@ -483,7 +484,7 @@ def _mouth_opening(rc: "_RefCache", v: np.ndarray, f: np.ndarray, iod: float) ->
     if rc.mouth_open is None:
         return 0.0
     g = mouth_gap(v, f, rc.ref.fp_positions, iod)
-    if g < max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * _median_edge(v, f) / iod):
+    if g < max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * median_edge_length(v, f) / iod):
         return 0.0
     return float(np.interp(g, rc.mouth_gaps, MOUTH_OPEN_STRENGTHS))  # the curve built when first needed
 
@@ -686,10 +687,12 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         if w3 is not None and inl3 is not None:
             anchors_s, anchors_t = anchors_s[inl3], anchors_t[inl3]
         # An open mouth: the refinement starts from the reference with its mouth opened as much.
-        mouth_open = _mouth_opening(rc, v, fs, iod) if not paper else 0.0
-        # Target face samples for the refinement: skin near the landmark-warped reference face.
+        mouth_open = _mouth_opening(rc, v, fs, iod)
+        # Target face samples for the refinement: skin near the landmark-warped reference face (and
+        # near the reference opened as the target's mouth is).
         rp = ref.vertices[rc.icp_vertices]
         approx = w3(rp) if w3 is not None else rp
+        near_to = approx if not mouth_open else np.vstack([approx, rp + mouth_open * rc.mouth_open[rc.icp_vertices]])
         tn_v = vertex_normals(v, fs)
         fnorm = face_normals(v, fs)  # tloc indexes fs: normals per triangle of fs
         if len(used_s) < VERTEX_SAMPLES_FROM:
@@ -698,13 +701,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         else:
             # Only vertices in the box of the warped face (grown by the pairing radius below) can be
             # near it: the same set as testing all of them, in the same order.
-            lo, hi = approx.min(0) - 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod, approx.max(0) + 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod
-            vs = v[used_s]
-            cand = used_s[((vs >= lo) & (vs <= hi)).all(1)]
-            tp, tn = v[cand], tn_v[cand]
-        near_to = approx if not mouth_open else np.vstack([approx, rp + mouth_open * rc.mouth_open[rc.icp_vertices]])
-        if mouth_open and len(used_s) >= VERTEX_SAMPLES_FROM:
-            lo, hi = near_to.min(0) - 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod, near_to.max(0) + 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod
+            lo = near_to.min(0) - 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod
+            hi = near_to.max(0) + 1.1 * TARGET_SAMPLE_RADIUS_IOD * iod
             vs = v[used_s]
             cand = used_s[((vs >= lo) & (vs <= hi)).all(1)]
             tp, tn = v[cand], tn_v[cand]

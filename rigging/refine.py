@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rigging.kdtree import KDTree
-from rigging.geometry import SurfaceLocator, face_cross, unique_edges, vertex_normals
+from rigging.geometry import SurfaceLocator, face_cross, median_edge_length, unique_edges, vertex_normals
 from rigging.rbf import RBFWarp
 
 #: Kernel widths (fraction of the IOD) of the successive rounds: coarse shape first, then detail.
@@ -318,14 +318,6 @@ def _mesh_operators(faces: np.ndarray, n: int, bending: bool):
     return reg, vf
 
 
-def _median_edge(v: np.ndarray, f: np.ndarray) -> float:
-    """Median edge length of the mesh ``(v, f)`` (over at most ~2000 of its triangles)."""
-    if len(f) == 0:
-        return 0.0
-    sub = f[:: max(1, len(f) // 2000)]
-    return float(np.median(np.linalg.norm(v[sub] - v[np.roll(sub, 1, axis=1)], axis=2)))
-
-
 def _pcg(a, b: np.ndarray, x: np.ndarray, *, tol: float = 1e-7, maxiter: int = 300) -> np.ndarray:
     """Jacobi-preconditioned conjugate gradients on the columns of ``b`` (n, k) at once, from ``x``
     (updates in place in preallocated buffers).
@@ -445,7 +437,7 @@ def mesh_nicp(ref_v: np.ndarray, ref_f: np.ndarray, x0: np.ndarray, tar_locator:
     reg, vf = _mesh_operators(ref_f, n, bending)
     reg_x0 = reg @ x0
     bnd_t = _boundary(tar_locator.faces, len(tar_locator.vertices))[0]
-    exact_last = exact_last and _median_edge(tar_locator.vertices, tar_locator.faces) > NICP_EXACT_EDGE_IOD * iod
+    exact_last = exact_last and median_edge_length(tar_locator.vertices, tar_locator.faces) > NICP_EXACT_EDGE_IOD * iod
     planes = _VertexPlanes(tar_locator, tar_vertex_normals) if fast else None
     # landmarks as barycentric rows on the reference mesh
     if len(anchors_src) and any(s[1] > 0 for s in schedule):
