@@ -417,6 +417,15 @@ def _unit_name(path: str) -> str:
     return path.rsplit("/", 1)[1].removesuffix(".target.gz")
 
 
+def _morphed_base(targets: dict[str, float]) -> np.ndarray:
+    """hm08's base vertices (decimetres, every vertex) with the shape targets applied at their weights."""
+    morphed = makehuman.base_mesh().vertices.copy()
+    for path in sorted(targets):
+        idx, off = makehuman.read_target(path)
+        np.add.at(morphed, idx, targets[path] * off)
+    return morphed
+
+
 def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float = 1.0,
               ethnicity: str | None = None, units: Sequence[str] | None = None) -> EvalFace:
     """A random face with the reference's topology and exact ground truth, in reference metres.
@@ -448,10 +457,7 @@ def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float 
     targets = random_shape(rng, shape_strength=shape_strength)
     base = makehuman.base_mesh()
     n = len(base.vertices)
-    morphed = base.vertices.copy()
-    for path in sorted(targets):
-        idx, off = makehuman.read_target(path)
-        np.add.at(morphed, idx, targets[path] * off)
+    morphed = _morphed_base(targets)
     ids = ref.vertex_ids
     verts = morphed[ids] * makehuman.HM08_TO_METRES
     faces = ref.faces.copy()
@@ -799,10 +805,7 @@ def with_helpers(face: EvalFace, names: Sequence[str] = FACE_HELPERS) -> HelperP
         raise ValueError(f"with_helpers takes a base face (variant base/m); got {face.variant}")
     base = makehuman.base_mesh()
     n_all = len(base.vertices)
-    morphed = base.vertices.copy()
-    for path in sorted(face.shape_weights):
-        idx, off = makehuman.read_target(path)
-        np.add.at(morphed, idx, face.shape_weights[path] * off)
+    morphed = _morphed_base(face.shape_weights)
     verts, tris, parts, ids = [face.vertices], [face.faces], {}, []
     n = len(face.vertices)
     for name in names:
