@@ -13,6 +13,7 @@ head with a neck differently from a face-only mesh. Here the frame comes from th
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,13 +59,13 @@ TURN_CANDIDATES = 8
 QUICK_TURNS = 4
 
 
-def _orient_bar(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray, sim: Similarity) -> float:
+def _orient_bar(iod: float, vertices: np.ndarray, faces: np.ndarray, sim: Similarity) -> float:
     """The residual (reference units) over which :func:`align_to_reference` tries the other axis
     turns, for the target ``(vertices, faces)`` placed by ``sim``."""
     from rigging.geometry import median_edge_length
 
     edge = median_edge_length(vertices, faces)
-    return max(ORIENT_SEARCH_RESIDUAL_IOD * template.iod, ORIENT_EDGE_SHARE * edge * sim.scale)
+    return max(ORIENT_SEARCH_RESIDUAL_IOD * iod, ORIENT_EDGE_SHARE * edge * sim.scale)
 
 
 def _axis_turns() -> list[np.ndarray]:
@@ -547,20 +548,80 @@ def _rank_by_axis_fit(fitted: list, best: tuple, sub: np.ndarray, subn: np.ndarr
     return min(pool, key=after_axes)
 
 
+#: Templates of other proportions (the built-in reference's younger humans, rigging.reference) are
+#: compared where the best placement fits the default one worse than this (IOD): adults fit it to
+#: 0.012-0.020 on the development faces, 11-year-olds 0.016-0.024, 6-year-olds 0.022-0.032 and
+#: 1-year-olds 0.038-0.049 (6 faces each, seeds 16130-16135) ...
+TEMPLATE_GATE_IOD = 0.018
+#: ... each refitted from that placement by this many ICP iterations (the default one too), and
+#: the best is chosen where it fits better than this share of the default one's residual.
+TEMPLATE_ITERATIONS = 10
+TEMPLATE_MARGIN = 0.95
+#: ... and where, after a per-axis fit (:func:`fit_axis_scales`) of both, it still fits better than
+#: this share of the default one's residual.
+TEMPLATE_AXIS_MARGIN = 0.9
+
+
+def _pick_template(lead: tuple, iod: float, ref_points: np.ndarray, ref_normals: np.ndarray | None,
+                   alternatives: Sequence[tuple[np.ndarray, np.ndarray, float]], pick: np.ndarray,
+                   pts: np.ndarray, tn: np.ndarray, tree: KDTree) -> tuple[int, list[float], tuple | None]:
+    """Which template the target fits best from the lead placement ``(similarity, residual, score)``:
+    (index, 0 for the default one; every template's residual over its IOD, empty if none was
+    compared; the chosen one's (similarity, residual, score), None for the default).
+
+    ``alternatives`` are in order of growing difference from the default (the younger ages): each
+    is fitted from the best placement so far, and the chain stops at the first that fits worse (a
+    1-year-old's placement on the adult is too far off for its own template's ICP to recover in
+    a few iterations; from the 6-year-old's it does)."""
+    if lead[1] <= TEMPLATE_GATE_IOD * iod:
+        return 0, [], None
+
+    def refit(p, n, start):
+        return refine_similarity(p[pick], pts, start, iterations=TEMPLATE_ITERATIONS, tree=tree,
+                                 ref_normals=None if n is None else n[pick], target_normals=tn)
+
+    sim0, res0 = refit(ref_points, ref_normals, lead[0])
+    compared = [res0 / iod]
+    best, start = (0, None), sim0
+    for k, (p, n, unit) in enumerate(alternatives, 1):
+        sim, res = refit(p, n, start)
+        compared.append(res / unit)
+        if compared[-1] >= min(compared[:-1]):
+            break
+        best, start = (k, (sim, res, lead[2])), sim
+    if not best[0] or compared[best[0]] >= TEMPLATE_MARGIN * compared[0] or ref_normals is None:
+        return 0, compared, None
+    # A face of other proportions fits the default template after its per-axis fit (which the
+    # caller does next) as well as a younger one: the choice is confirmed on that fit's residual.
+    k = best[0]
+    axis = []
+    for (p, n, unit), sim in (((ref_points, ref_normals, iod), sim0), (alternatives[k - 1], best[1][0])):
+        axis.append(fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T,
+                                    iterations=AXIS_RANK_ITERATIONS)[3] / unit)
+    compared += axis
+    if axis[1] < TEMPLATE_AXIS_MARGIN * axis[0]:
+        return k, compared, best[1]
+    return 0, compared, None
+
+
 def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
                        *, depth_fn: DepthFn | None = None, with_rotation: bool = True,
                        ref_normals: np.ndarray | None = None, axis_rank: bool = False,
-                       polish_iterations: int = 15, normals: np.ndarray | None = None) -> tuple[Similarity, dict]:
+                       polish_iterations: int = 15, normals: np.ndarray | None = None,
+                       alternatives: Sequence[tuple[np.ndarray, np.ndarray, float]] = ()) -> tuple[Similarity, dict]:
     """The similarity target -> reference frame: face location by NCC, then trimmed ICP from each
     candidate placement; the candidate whose ICP fits best (residual over the reference IOD) wins
     (``axis_rank``: the best after a per-axis fit where close candidates disagree in scale,
     :func:`_rank_by_axis_fit`, for a caller that fits :func:`fit_axis_scales` next); then
     ``polish_iterations`` of ICP on all ``ref_points`` (0: the winner's fit on the 600-point
     subsample as it is, for a caller whose next fit uses them all). ``normals``: the target's vertex
-    normals, if the caller has them.
+    normals, if the caller has them. ``alternatives``: other templates' positions of the same
+    samples (points, normals, IOD), of other proportions (:func:`_pick_template`); the one chosen
+    is fitted from then on.
 
-    Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg`` and
-    ``yaws_searched`` (1, or 3 with the turned searches).
+    Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg``,
+    ``yaws_searched`` (1, or 3 with the turned searches), ``template`` (0: ``ref_points``, k: the
+    k-th of ``alternatives``) and ``template_residuals_iod`` (each one's, where they were compared).
     """
     # The NCC runs on the target as given and, unless that already fits well
     # (:data:`EARLY_ACCEPT_IOD`), turned by +-TRY_YAW_DEG about Y: a face turned up to about 20 degrees
@@ -576,6 +637,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     sub = ref_points[pick]
     subn = None if ref_normals is None else ref_normals[pick]
     c = vertices.mean(0)
+    unit = template.iod  # the residuals' unit: the IOD of the template fitted
 
     def placements(yaw: float, pixels: int = SEARCH_PIXELS, base: np.ndarray | None = None) -> list:
         a = np.radians(yaw)
@@ -614,13 +676,24 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     cands = [placements(0.0)]
     fit(cands[0][:CANDIDATES])
     yaws = 1
-    if with_rotation and (EARLY_ACCEPT_IOD is None or best_residual() > EARLY_ACCEPT_IOD * template.iod):
+    if with_rotation and (EARLY_ACCEPT_IOD is None or best_residual() > EARLY_ACCEPT_IOD * unit):
         for yaw in (-TRY_YAW_DEG, TRY_YAW_DEG):
             cands.append(placements(yaw))
             fit(cands[-1][:CANDIDATES])
         yaws = 3
-    if best_residual() > RETRY_RESIDUAL_IOD * template.iod:
+    if best_residual() > RETRY_RESIDUAL_IOD * unit:
         fit([p for per_yaw in cands for p in per_yaw[CANDIDATES:]])
+    chosen, compared = 0, []
+    if alternatives and fitted and with_rotation:
+        lead = min(fitted, key=lambda c: c[1])
+        chosen, compared, refit = _pick_template(lead, template.iod, ref_points, ref_normals, alternatives, pick,
+                                                 pts, tn, tree)
+        if chosen:
+            # From here on the search fits the chosen template's samples (the NCC placements still
+            # come from the default one's depth template: a coarse match).
+            ref_points, ref_normals, unit = alternatives[chosen - 1]
+            sub, subn = ref_points[pick], ref_normals[pick]
+            fitted = [refit]
     wide = turns = 0
     done: set = set()  # (turn index, yaw) searched
 
@@ -632,8 +705,8 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             turns += 1
 
     lead = min(fitted, key=lambda c: c[1], default=None)
-    bar = ORIENT_SEARCH_RESIDUAL_IOD * template.iod if lead is None else _orient_bar(template, vertices, faces, lead[0])
-    wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * template.iod, bar)
+    bar = ORIENT_SEARCH_RESIDUAL_IOD * unit if lead is None else _orient_bar(unit, vertices, faces, lead[0])
+    wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * unit, bar)
     if with_rotation and lead is not None and lead[1] > bar:
         # The best placement may only need more iterations (a face turned 20 degrees about an
         # oblique axis converges slowly): fit it on before searching further.
@@ -655,7 +728,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         for yaw in (0.0, -TRY_YAW_DEG, TRY_YAW_DEG):
             fit(placements(yaw, WIDE_SEARCH_PIXELS)[:WIDE_CANDIDATES])
             wide += 1
-            if best_residual() <= EARLY_ACCEPT_IOD * template.iod:
+            if best_residual() <= EARLY_ACCEPT_IOD * unit:
                 break
     if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD and best_residual() > bar:
         # Still a poor fit: the face may look along another axis (a Z-up export, a face looking
@@ -689,5 +762,6 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     if polish_iterations > 0:
         sim, res = refine_similarity(ref_points, pts, sim, iterations=polish_iterations, with_rotation=with_rotation,
                                      tree=tree, ref_normals=ref_normals, target_normals=tn)
-    return sim, {"ncc": best[2], "residual_iod": res / template.iod, "rotation_deg": rotation_angle_deg(sim.rotation),
-                 "yaws_searched": yaws, "wide_searches": wide, "turns_searched": turns}
+    return sim, {"ncc": best[2], "residual_iod": res / unit, "rotation_deg": rotation_angle_deg(sim.rotation),
+                 "yaws_searched": yaws, "wide_searches": wide, "turns_searched": turns, "template": chosen,
+                 "template_residuals_iod": compared}

@@ -43,7 +43,7 @@ from rigging.landmarks import find_landmarks, source_steps
 from rigging.mesh import face_components, weld_map
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
 from rigging.refine import MeshWarp, adopt_patch_caches, face_submesh, mesh_nicp, patch_caches, smooth_warp
-from rigging.reference import registration_rig
+from rigging.reference import registration_rig, registration_templates
 from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
 
 log = logging.getLogger(__name__)
@@ -279,6 +279,23 @@ class _RefCache:
 _CACHE: dict[tuple, _RefCache] = {}
 
 
+_ALTERNATIVES: dict[tuple, tuple] = {}
+
+
+def _alternatives(templates: tuple[Rig, ...], rc: "_RefCache") -> tuple:
+    """The other templates' positions, normals and IOD of the first one's frame-fit samples
+    (``rc.icp_vertices``: the same mesh), for :func:`rigging.frame.align_to_reference`."""
+    if len(templates) < 2:
+        return ()
+    key = tuple(id(t) for t in templates) + (id(rc),)
+    if key not in _ALTERNATIVES:
+        icp = rc.icp_vertices
+        _ALTERNATIVES.clear()
+        _ALTERNATIVES[key] = tuple((t.vertices[icp], vertex_normals(t.vertices, t.faces)[icp], t.iod)
+                                   for t in templates[1:])
+    return _ALTERNATIVES[key]
+
+
 def _ref_cache(ref: Rig, depth_fn, image_size) -> _RefCache:
     """The reference's :class:`_RefCache`: kept per process, and on disk between processes for the
     built-in CPU rasteriser (:mod:`rigging.refcache`; a GPU ``depth_fn`` builds it each process)."""
@@ -320,11 +337,13 @@ def prepare_reference(reference: Rig | None = None) -> dict[str, str]:
     """Get the reference's data for both methods now (built and stored on disk, or read from it,
     :mod:`rigging.refcache`), so that the first ``rig()`` of a later process finds them: method ->
     how ("built", "disk" or "memory")."""
-    ref = registration_rig(reference or _shared_default_reference())
+    templates = registration_templates(reference or _shared_default_reference())
     out = {}
     for method, size in (("full", IMAGE_SIZE), ("paper", PAPER_IMAGE_SIZE)):
-        c = _ref_cache(ref, None, size)
-        out[method], c.source = c.source, "memory"
+        # The paper method registers against the first template only.
+        for i, ref in enumerate(templates if method == "full" else templates[:1]):
+            c = _ref_cache(ref, None, size)
+            out[method if not i else f"{method} ({ref.extras.get('registration_template', i)})"], c.source = c.source, "memory"
     return out
 
 
@@ -573,8 +592,10 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             raise Cancelled("rigging cancelled")
 
     v_in, f_in, src_name = _validate(target)
-    # The built-in reference is registered as MakeHuman's default human (same FPs and weights).
-    ref = registration_rig(reference or _shared_default_reference())
+    # The built-in reference is registered as MakeHuman's default human (same FPs and weights), or
+    # as the same human at a younger age where the target fits that better (the frame search picks).
+    templates = registration_templates(reference or _shared_default_reference())
+    ref = templates[0]
     if image_size is None:
         image_size = PAPER_IMAGE_SIZE if paper else IMAGE_SIZE
     rc = _ref_cache(ref, depth_fn, image_size)
@@ -626,9 +647,15 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         sim, finfo = align_to_reference(ref.vertices[rc.icp_vertices], rc.template, v_in, fs, depth_fn=depth_fn,
                                         with_rotation=not paper, ref_normals=rc.normals[rc.icp_vertices],
                                         axis_rank=axis_fit, normals=vn_in,
-                                        polish_iterations=0 if axis_fit and not FRAME_POLISH_WITH_AXES else 15)
+                                        polish_iterations=0 if axis_fit and not FRAME_POLISH_WITH_AXES else 15,
+                                        alternatives=() if paper else _alternatives(templates, rc))
     except ValueError as exc:
         raise EasyrigError(f"{src_name}: could not find a face in the mesh ({exc})") from None
+    if finfo["template"]:
+        ref = templates[finfo["template"]]
+        rc = _ref_cache(ref, depth_fn, image_size)
+        rc.source = "memory"
+        iod = rc.iod
     if finfo["rotation_deg"] > 25:
         warnings.append(f"the face was turned {finfo['rotation_deg']:.0f} degrees from +Z; it was rotated to "
                         "frontal, check the result (easyrig expects the face to look toward +Z)")
@@ -860,7 +887,9 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                   "template_ncc": round(finfo["ncc"], 3), "icp_residual_iod": round(finfo["residual_iod"], 4),
                   "axis_scales": [round(float(x), 4) for x in axis_scales],
                   "wide_searches": int(finfo.get("wide_searches", 0)),
-                  "turns_searched": int(finfo.get("turns_searched", 0))},
+                  "turns_searched": int(finfo.get("turns_searched", 0)),
+                  "template": ref.extras.get("registration_template", "the reference"),
+                  "template_residuals_iod": [round(float(x), 4) for x in finfo.get("template_residuals_iod", [])]},
         "iod": float(iod / (sim.scale * axis_scales[0])),
         "face_vertices": int(len(idx)),
         "lip_vertices_swapped": int(n_lip),

@@ -39,17 +39,24 @@ def load_reference() -> Rig:
 TEMPLATE_PATH = REFERENCE_PATH.with_name("template.npz")
 
 
-@functools.lru_cache(maxsize=1)
-def _template() -> Rig:
+#: The registration templates, by the name of their arrays in :data:`TEMPLATE_PATH`: the default
+#: human (25 years) first, then the same human at 11, 6 and 1 year (``tools/build_template.py``).
+TEMPLATE_NAMES = ("", "age11", "age6", "age1")
+
+
+@functools.lru_cache(maxsize=None)
+def _template(name: str = "") -> Rig:
     ref = _cached()
+    sfx = f"_{name}" if name else ""
     with np.load(TEMPLATE_PATH) as z:
-        v = z["vertices"].astype(np.float64)
-        head = z["head_position"].astype(np.float64)
+        v = z["vertices" + sfx].astype(np.float64)
+        head = z["head_position" + sfx].astype(np.float64)
     tri = ref.faces[ref.fp_triangles]
     fp = np.einsum("fk,fkd->fd", ref.fp_barycentric, v[tri])
+    what = "MakeHuman default human" + (f", {name.removeprefix('age')} years" if name else "")
     return Rig(vertices=v, faces=ref.faces, fp_positions=fp, head_position=head, joints=ref.joints,
                weights=ref.weights, fp_triangles=ref.fp_triangles, fp_barycentric=ref.fp_barycentric,
-               vertex_ids=ref.vertex_ids, extras={**ref.extras, "registration_template": "MakeHuman default human"})
+               vertex_ids=ref.vertex_ids, extras={**ref.extras, "registration_template": what})
 
 
 def is_builtin(rig: Rig) -> bool:
@@ -70,9 +77,17 @@ def registration_rig(rig: Rig) -> Rig:
     return _template() if is_builtin(rig) else rig
 
 
+def registration_templates(rig: Rig) -> tuple[Rig, ...]:
+    """The rigs a target may be registered against: for the built-in reference, its registration
+    rig (:func:`registration_rig`) and the same at the younger ages of :data:`TEMPLATE_NAMES` (same
+    triangles, FP anchors and weights); any other reference alone. Shared objects, as
+    :func:`registration_rig`'s."""
+    return tuple(_template(n) for n in TEMPLATE_NAMES) if is_builtin(rig) else (rig,)
+
+
 def is_registration_template(rig: Rig) -> bool:
-    """Whether ``rig`` is the built-in reference's registration rig (:func:`registration_rig`)."""
-    return rig is _template()
+    """Whether ``rig`` is one of the built-in reference's registration rigs (:func:`registration_templates`)."""
+    return any(rig is _template(n) for n in TEMPLATE_NAMES)
 
 
 #: The built-in sample face (a MakeHuman variant, CC0; tools/build_sample.py) and its true FPs.

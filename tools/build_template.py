@@ -18,6 +18,14 @@ reference; only the vertex positions change, to the default human's. ``rigging.p
 every target against this template when the reference is the built-in one (the rig's meaning is
 unchanged: the same FPs, anchored to the same hm08 triangles, and the same weights per vertex).
 The default human is MakeHuman's own, not a fit to any evaluation set.
+
+Children. The same default human at younger ages (MakeHuman's age slider: 0 is 1 year, 0.1875 is
+11 years, 0.5 is 25 years, linear between; its "baby", "child" and "young" macros and the
+universal ones of the same age), stored beside it (:data:`AGE_TEMPLATES`). A child's face is not an
+adult's scaled: the eyes sit lower on a larger cranium, the nose and jaw are small; registered
+against the adult, 1-year-olds rigged at 5.6 % of the IOD (median FP error over 6 faces, max
+10.3 %) and 6-year-olds at 2.8 %, against 2.3 % and 1.9 % against a template of their own age.
+``rigging.frame.align_to_reference`` picks the template whose surface the target fits best.
 """
 from __future__ import annotations
 
@@ -26,23 +34,49 @@ import json
 import numpy as np
 
 from rigging.reference import TEMPLATE_PATH, load_reference
+from rigging.rig import fp_index
 from tools import makehuman
 from tools.evalfaces import ETHNICITIES
 
 
-def default_human_targets() -> dict[str, float]:
-    """Target path -> weight of MakeHuman's default human (see the module docstring)."""
-    w = {}
-    for e in ETHNICITIES:
+#: The younger templates: name -> MakeHuman age slider value (see the module docstring).
+AGE_TEMPLATES: dict[str, float] = {"age11": 0.1875, "age6": 0.09375, "age1": 0.0}
+
+
+def _age_macros(age: float) -> dict[str, float]:
+    """MakeHuman's age slider value -> its age macros' weights (``baby``/``child``/``young``/``old``)."""
+    if age < 0.1875:
+        t = age / 0.1875
+        return {"baby": 1 - t, "child": t}
+    if age < 0.5:
+        t = (age - 0.1875) / 0.3125
+        return {"child": 1 - t, "young": t}
+    t = (age - 0.5) / 0.5
+    return {"young": 1 - t, "old": t}
+
+
+def default_human_targets(age: float = 0.5) -> dict[str, float]:
+    """Target path -> weight of MakeHuman's default human (see the module docstring) at MakeHuman's
+    age slider value ``age`` (0.5: 25 years, the default)."""
+    w: dict[str, float] = {}
+
+    def add(path: str, x: float) -> None:
+        if x > 0:
+            w[path] = w.get(path, 0.0) + x
+
+    for a, wa in _age_macros(age).items():
         for g in ("female", "male"):
-            w[f"targets/macrodetails/{e}-{g}-young.target.gz"] = 0.5 / len(ETHNICITIES)
+            for e in ETHNICITIES:
+                add(f"targets/macrodetails/{e}-{g}-{a}.target.gz", 0.5 / len(ETHNICITIES) * wa)
+            if a != "young":  # MakeHuman's average young adult: an empty universal target
+                add(f"targets/macrodetails/universal-{g}-{a}-averagemuscle-averageweight.target.gz", 0.5 * wa)
     return w
 
 
-def build() -> dict:
+def build(age: float = 0.5) -> dict:
     ref = load_reference()
     base = makehuman.base_mesh()
-    targets = default_human_targets()
+    targets = default_human_targets(age)
     morphed = base.vertices.copy()
     for path in sorted(targets):
         idx, off = makehuman.read_target(path)
@@ -58,13 +92,44 @@ def build() -> dict:
             "moved_iod": (float(np.median(moved)), float(moved.max()))}
 
 
+#: The younger templates are stored moved onto the default human by the similarity that best
+#: carries their face (the vertices within this distance of an FP, in IOD) onto its: a child's head
+#: is smaller and its face lower, and the frame search refits the default human's placement of a
+#: target against them (the rig's frame is the target's own, so this changes nothing else).
+ALIGN_RADIUS_IOD = 1.0
+
+
+def aligned_to(t: dict, adult: dict) -> dict:
+    """Template ``t`` (:func:`build`) moved by the similarity fitting its face onto ``adult``'s."""
+    from rigging.rbf import fit_similarity
+
+    ref = load_reference()
+    tri = ref.faces[ref.fp_triangles]
+    fp = np.einsum("fk,fkd->fd", ref.fp_barycentric, adult["vertices"].astype(np.float64)[tri])
+    iod = float(np.linalg.norm(fp[fp_index("eye_outer_l")] - fp[fp_index("eye_outer_r")]))
+    d = np.linalg.norm(adult["vertices"][:, None, :] - fp[None], axis=2).min(1)
+    face = d < ALIGN_RADIUS_IOD * iod
+    sim = fit_similarity(t["vertices"][face].astype(np.float64), adult["vertices"][face].astype(np.float64))
+    v = sim(t["vertices"].astype(np.float64))
+    moved = np.linalg.norm(v - adult["vertices"], axis=1)[face] / iod
+    return {**t, "vertices": v.astype(np.float32), "head_position": sim(t["head_position"][None])[0],
+            "moved_iod": (float(np.median(moved)), float(moved.max()))}
+
+
 def main() -> None:
     t = build()
-    np.savez_compressed(TEMPLATE_PATH, vertices=t["vertices"], head_position=t["head_position"],
-                        targets=json.dumps(t["targets"]),
-                        credit="MakeHuman hm08 base mesh and macro targets, CC0 (makehumancommunity.org)")
-    print(f"wrote {TEMPLATE_PATH}: {len(t['vertices'])} vertices, moved from the base mesh by median "
+    arrays = {"vertices": t["vertices"], "head_position": t["head_position"], "targets": json.dumps(t["targets"])}
+    print(f"default human: {len(t['vertices'])} vertices, moved from the base mesh by median "
           f"{t['moved_iod'][0]:.3f}, max {t['moved_iod'][1]:.3f} IOD")
+    for name, age in AGE_TEMPLATES.items():
+        a = aligned_to(build(age), t)
+        arrays.update({f"vertices_{name}": a["vertices"], f"head_position_{name}": a["head_position"],
+                       f"targets_{name}": json.dumps(a["targets"])})
+        print(f"{name} (age slider {age}): {a['moved_iod'][0]:.3f} IOD from the default human (median, "
+              f"moved onto it), max {a['moved_iod'][1]:.3f}")
+    np.savez_compressed(TEMPLATE_PATH, **arrays, ages=json.dumps(AGE_TEMPLATES),
+                        credit="MakeHuman hm08 base mesh and macro targets, CC0 (makehumancommunity.org)")
+    print(f"wrote {TEMPLATE_PATH}")
 
 
 if __name__ == "__main__":
