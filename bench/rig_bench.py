@@ -2,6 +2,7 @@
 
     python -m bench.rig_bench                      # 40 faces x the quick variants (long)
     python -m bench.rig_bench --faces 10 --variants base/m decimated_2k/mm_shifted face_crop/m
+    python -m bench.rig_bench --age 0 ...          # every face 1 year old (MakeHuman's age slider)
 
 Prints, for easyrig (``paper`` and ``full``) and the baselines (a) similarity alignment plus
 closest-point transfer and (b) trimesh's ``nricp_amberg`` with no landmarks: FP error over the IOD
@@ -282,6 +283,9 @@ def main(argv=None) -> int:
                     help="first seed (development: 100; the final benchmark: 0)")
     ap.add_argument("--per-fp", action="store_true", help="also print each FP's median / p90 error")
     ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--age", type=float, default=None,
+                    help="every face at this MakeHuman age slider value (0: 1 year, 0.09375: 6 years, 0.1875: "
+                         "11 years, 0.5: 25 years, 1: 90 years); default random, 25 to 51 years")
     ap.add_argument("--all-units", action=argparse.BooleanOptionalAction, default=True,
                     help="deformation ratio over all 34 expression units (the metric; default) or, with "
                          "--no-all-units, over the four of FIXTURE_UNITS alone (faster)")
@@ -289,9 +293,11 @@ def main(argv=None) -> int:
     warnings.filterwarnings("ignore", category=UserWarning)
     ref = default_reference()
     seeds = range(args.seed_start, args.seed_start + args.faces)
-    print(f"{args.faces} faces (seeds {seeds.start}..{seeds.stop - 1}) x {len(args.variants)} variants: "
+    print(f"{args.faces} faces (seeds {seeds.start}..{seeds.stop - 1}"
+          f"{'' if args.age is None else f', age slider {args.age}'}) x {len(args.variants)} variants: "
           f"{', '.join(args.variants)}")
-    faces = eval_set(seeds, args.variants, reference=ref, units=None if args.all_units else FIXTURE_UNITS)
+    faces = eval_set(seeds, args.variants, reference=ref, units=None if args.all_units else FIXTURE_UNITS,
+                     age=args.age)
     res = evaluate(faces, ref, args.methods)
     print_accuracy(res)
     if args.per_fp:

@@ -302,7 +302,7 @@ def _ref_cache(ref: Rig, depth_fn, image_size) -> _RefCache:
     key = (id(ref), id(depth_fn), tuple(image_size))
     c = _CACHE.get(key)
     if c is None or c.ref is not ref:
-        if len(_CACHE) > 4:
+        if len(_CACHE) > 8:  # the templates of two methods and a few other references
             _CACHE.clear()
         c = _CACHE[key] = (_disk_ref_cache(ref, tuple(image_size)) if depth_fn is None
                            else _RefCache(ref, depth_fn, tuple(image_size)))

@@ -113,6 +113,31 @@ def test_different_seeds_different_faces(face, reference):
     assert not np.allclose(placed[0], placed[1])
 
 
+def test_age_sets_makehumans_age_macros(face, reference):
+    """``age``: MakeHuman's age slider; the rest of the face (its sliders, ethnicity, gender) is the
+    seed's. A 1-year-old's face is smaller, its eyes further apart for its size (IOD over the
+    brow-to-chin height)."""
+    macros = evalfaces.age_macros
+    assert macros(0.0) == {"baby": 1.0, "child": 0.0} and macros(0.5) == {"young": 1.0, "old": 0.0}
+    assert macros(0.34375) == pytest.approx({"child": 0.5, "young": 0.5})
+    with pytest.raises(ValueError, match="age slider"):
+        macros(1.5)
+    adult = evalfaces.make_face(SEED, reference, units=(), age=0.5)
+    baby = evalfaces.make_face(SEED, reference, units=(), age=0.0)
+    assert set(k for k in baby.shape_weights if "-baby" not in k) == set(
+        k for k in adult.shape_weights if "-young" not in k)
+    def sliders(f):
+        return {k: w for k, w in f.shape_weights.items() if "macrodetails" not in k}
+
+    assert sliders(adult) == sliders(baby) == sliders(face)  # the seed's own random-age face's
+
+    def height(f):
+        return f.fp_true[fp_index("brow_mid_l"), 1] - f.fp_true[fp_index("chin"), 1]
+
+    assert baby.iod_true < 0.85 * adult.iod_true
+    assert baby.iod_true / height(baby) > 1.1 * adult.iod_true / height(adult)
+
+
 # --- variants ----------------------------------------------------------------------------------
 
 

@@ -93,10 +93,14 @@ def test_prepare_reference_stores_both_methods(tmp_path, monkeypatch):
 
     monkeypatch.setenv(refcache.CACHE_ENV, str(tmp_path))
     monkeypatch.setattr(P, "_CACHE", {})
-    assert P.prepare_reference() == {"full": "built", "paper": "built"}
-    assert len(list(tmp_path.glob("refcache-*.pkl"))) == 2
+    built = P.prepare_reference()
+    # The full method's registration templates (the default human and its younger ages), the
+    # paper method's one.
+    assert list(built)[:2] == ["full", "full (MakeHuman default human, 11 years)"] and len(built) == 5
+    assert set(built.values()) == {"built"} and built["paper"] == "built"
+    assert len(list(tmp_path.glob("refcache-*.pkl"))) == 5
     monkeypatch.setattr(P, "_CACHE", {})
-    assert P.prepare_reference() == {"full": "disk", "paper": "disk"}
+    assert set(P.prepare_reference().values()) == {"disk"}
 
 
 def test_a_state_that_does_not_pickle_is_not_written(tmp_path, monkeypatch):

@@ -36,23 +36,11 @@ import numpy as np
 from rigging.reference import TEMPLATE_PATH, load_reference
 from rigging.rig import fp_index
 from tools import makehuman
-from tools.evalfaces import ETHNICITIES
+from tools.evalfaces import ETHNICITIES, age_macros
 
 
 #: The younger templates: name -> MakeHuman age slider value (see the module docstring).
 AGE_TEMPLATES: dict[str, float] = {"age11": 0.1875, "age6": 0.09375, "age1": 0.0}
-
-
-def _age_macros(age: float) -> dict[str, float]:
-    """MakeHuman's age slider value -> its age macros' weights (``baby``/``child``/``young``/``old``)."""
-    if age < 0.1875:
-        t = age / 0.1875
-        return {"baby": 1 - t, "child": t}
-    if age < 0.5:
-        t = (age - 0.1875) / 0.3125
-        return {"child": 1 - t, "young": t}
-    t = (age - 0.5) / 0.5
-    return {"young": 1 - t, "old": t}
 
 
 def default_human_targets(age: float = 0.5) -> dict[str, float]:
@@ -64,12 +52,11 @@ def default_human_targets(age: float = 0.5) -> dict[str, float]:
         if x > 0:
             w[path] = w.get(path, 0.0) + x
 
-    for a, wa in _age_macros(age).items():
+    for a, wa in age_macros(age).items():
         for g in ("female", "male"):
             for e in ETHNICITIES:
                 add(f"targets/macrodetails/{e}-{g}-{a}.target.gz", 0.5 / len(ETHNICITIES) * wa)
-            if a != "young":  # MakeHuman's average young adult: an empty universal target
-                add(f"targets/macrodetails/universal-{g}-{a}-averagemuscle-averageweight.target.gz", 0.5 * wa)
+    # (The universal targets of average muscle and weight, the default's, are empty at every age.)
     return w
 
 

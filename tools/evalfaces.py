@@ -332,12 +332,30 @@ def _shape_sliders() -> tuple[tuple[_Slider, ...], tuple[tuple[tuple[str, ...], 
     return tuple(sliders), tuple(choices)
 
 
-def random_shape(rng: np.random.Generator, *, shape_strength: float = 1.0) -> dict[str, float]:
+def age_macros(age: float) -> dict[str, float]:
+    """MakeHuman's age slider value (0: 1 year, 0.1875: 11 years, 0.5: 25 years, 1: 90 years, linear
+    between) -> the weights of its age macros (``baby``, ``child``, ``young``, ``old``)."""
+    if not 0.0 <= age <= 1.0:
+        raise ValueError(f"age must be MakeHuman's age slider value, 0 to 1; got {age}")
+    if age < 0.1875:
+        t = age / 0.1875
+        return {"baby": 1 - t, "child": t}
+    if age < 0.5:
+        t = (age - 0.1875) / 0.3125
+        return {"child": 1 - t, "young": t}
+    t = (age - 0.5) / 0.5
+    return {"young": 1 - t, "old": t}
+
+
+def random_shape(rng: np.random.Generator, *, shape_strength: float = 1.0,
+                 age: float | None = None) -> dict[str, float]:
     """Seeded random target weights: shape sliders, one pick per group of alternatives, macros.
 
     Macros follow MakeHuman's model: the ethnic-gender-age targets and the universal
     gender-age-muscle-weight targets each form a family whose weights sum to
-    ``min(1, shape_strength)``.
+    ``min(1, shape_strength)``. The age is random between 25 and 51 years (MakeHuman's age slider
+    0.5 to 0.8), or ``age`` (the slider's value: :func:`age_macros`; the same seed gives the same
+    face otherwise).
 
     Returns a mapping target path -> weight (the caller sums ``weight * target``).
     """
@@ -377,7 +395,7 @@ def random_shape(rng: np.random.Generator, *, shape_strength: float = 1.0) -> di
         male = rng.uniform(0, 1)
         old = rng.uniform(0, MAX_OLD)
         genders = {"female": 1 - male, "male": male}
-        ages = {"young": 1 - old, "old": old}
+        ages = {"young": 1 - old, "old": old} if age is None else age_macros(age)
         for e, we in zip(ETHNICITIES, eth):
             for g, wg in genders.items():
                 for a, wa in ages.items():
@@ -427,7 +445,8 @@ def _morphed_base(targets: dict[str, float]) -> np.ndarray:
 
 
 def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float = 1.0,
-              ethnicity: str | None = None, units: Sequence[str] | None = None) -> EvalFace:
+              ethnicity: str | None = None, units: Sequence[str] | None = None,
+              age: float | None = None) -> EvalFace:
     """A random face with the reference's topology and exact ground truth, in reference metres.
 
     Parameters
@@ -444,6 +463,9 @@ def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float 
         face's dominant ethnicity.
     units : sequence of str, optional
         Expression units to include, by name (``"mouth-open"``); default all 34.
+    age : float, optional
+        MakeHuman's age slider value (0: 1 year, 0.1875: 11 years, 0.5: 25 years); default random
+        between 25 and 51 years (:func:`random_shape`).
 
     Returns
     -------
@@ -454,7 +476,7 @@ def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float 
     if shape_strength < 0 or not np.isfinite(shape_strength):
         raise ValueError(f"shape_strength must be a finite number >= 0; got {shape_strength}")
     rng = np.random.default_rng([int(seed), 0xFACE])
-    targets = random_shape(rng, shape_strength=shape_strength)
+    targets = random_shape(rng, shape_strength=shape_strength, age=age)
     base = makehuman.base_mesh()
     n = len(base.vertices)
     morphed = _morphed_base(targets)
@@ -830,17 +852,17 @@ def with_helpers(face: EvalFace, names: Sequence[str] = FACE_HELPERS) -> HelperP
 
 def eval_set(seeds: Iterable[int], variants: Iterable[str] = DEFAULT_VARIANTS, *,
              reference: Rig | None = None, shape_strength: float = 1.0,
-             units: Sequence[str] | None = None) -> Iterator[EvalFace]:
+             units: Sequence[str] | None = None, age: float | None = None) -> Iterator[EvalFace]:
     """Every variant of one face per seed, lazily: face by face, variants in the given order.
 
-    ``"base/m"`` among ``variants`` yields the base face itself.
+    ``"base/m"`` among ``variants`` yields the base face itself; ``age`` as :func:`make_face`'s.
     """
     variants = tuple(variants)
     for v in variants:
         parse_variant(v)
     ref = default_reference() if reference is None else reference
     for seed in seeds:
-        face = make_face(seed, ref, shape_strength=shape_strength, units=units)
+        face = make_face(seed, ref, shape_strength=shape_strength, units=units, age=age)
         others = [v for v in variants if v != "base/m"]
         made = dict(zip(others, make_variants(face, seed=seed, variants=others)))
         for v in variants:
