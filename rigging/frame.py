@@ -13,7 +13,7 @@ head with a neck differently from a face-only mesh. Here the frame comes from th
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -567,15 +567,13 @@ def _pick_template(lead: tuple, iod: float, ref_points: np.ndarray, ref_normals:
                    pts: np.ndarray, tn: np.ndarray, tree: KDTree) -> tuple[int, list[float], tuple | None]:
     """Which template the target fits best from the lead placement ``(similarity, residual, score)``:
     (index, 0 for the default one; every template's residual over its IOD, empty if none was
-    compared; the chosen one's (similarity, residual, score), None for the default).
+    compared; the chosen one's (similarity, residual, score), None for the default). The caller
+    compares them only where ``lead`` fits worse than :data:`TEMPLATE_GATE_IOD`.
 
     ``alternatives`` are in order of growing difference from the default (the younger ages): each
     is fitted from the best placement so far, and the chain stops at the first that fits worse (a
     1-year-old's placement on the adult is too far off for its own template's ICP to recover in
     a few iterations; from the 6-year-old's it does)."""
-    if lead[1] <= TEMPLATE_GATE_IOD * iod:
-        return 0, [], None
-
     def refit(p, n, start):
         return refine_similarity(p[pick], pts, start, iterations=TEMPLATE_ITERATIONS, tree=tree,
                                  ref_normals=None if n is None else n[pick], target_normals=tn)
@@ -608,7 +606,9 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
                        *, depth_fn: DepthFn | None = None, with_rotation: bool = True,
                        ref_normals: np.ndarray | None = None, axis_rank: bool = False,
                        polish_iterations: int = 15, normals: np.ndarray | None = None,
-                       alternatives: Sequence[tuple[np.ndarray, np.ndarray, float]] = ()) -> tuple[Similarity, dict]:
+                       alternatives: Sequence[tuple[np.ndarray, np.ndarray, float]]
+                       | Callable[[], Sequence[tuple[np.ndarray, np.ndarray, float]]] = ()
+                       ) -> tuple[Similarity, dict]:
     """The similarity target -> reference frame: face location by NCC, then trimmed ICP from each
     candidate placement; the candidate whose ICP fits best (residual over the reference IOD) wins
     (``axis_rank``: the best after a per-axis fit where close candidates disagree in scale,
@@ -616,8 +616,8 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     ``polish_iterations`` of ICP on all ``ref_points`` (0: the winner's fit on the 600-point
     subsample as it is, for a caller whose next fit uses them all). ``normals``: the target's vertex
     normals, if the caller has them. ``alternatives``: other templates' positions of the same
-    samples (points, normals, IOD), of other proportions (:func:`_pick_template`); the one chosen
-    is fitted from then on.
+    samples (points, normals, IOD), of other proportions (:func:`_pick_template`), or a callable
+    giving them when they are needed; the one chosen is fitted from then on.
 
     Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg``,
     ``yaws_searched`` (1, or 3 with the turned searches), ``template`` (0: ``ref_points``, k: the
@@ -683,29 +683,58 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         yaws = 3
     if best_residual() > RETRY_RESIDUAL_IOD * unit:
         fit([p for per_yaw in cands for p in per_yaw[CANDIDATES:]])
+    # Templates of other proportions (a child's face): compared from the best placement where it
+    # fits the default one poorly (_pick_template); the chosen one's samples are fitted from then on
+    # (the NCC placements still come from the default one's depth template: a coarse match).
+    default = (ref_points, ref_normals, unit)
     chosen, compared = 0, []
-    if alternatives and fitted and with_rotation:
-        lead = min(fitted, key=lambda c: c[1])
-        chosen, compared, refit = _pick_template(lead, template.iod, ref_points, ref_normals, alternatives, pick,
-                                                 pts, tn, tree)
-        if chosen:
-            # From here on the search fits the chosen template's samples (the NCC placements still
-            # come from the default one's depth template: a coarse match).
-            ref_points, ref_normals, unit = alternatives[chosen - 1]
+
+    def choose() -> None:
+        nonlocal alternatives, chosen, compared, ref_points, ref_normals, unit, sub, subn, fitted
+        lead = min(fitted, key=lambda c: c[1], default=None)
+        if not (alternatives and with_rotation and lead is not None and lead[1] > TEMPLATE_GATE_IOD * unit):
+            return
+        if callable(alternatives):
+            alternatives = alternatives()
+        if not alternatives:
+            return
+        k, compared, refit = _pick_template(lead, unit, ref_points, ref_normals, alternatives, pick, pts, tn, tree)
+        if k:
+            chosen = k
+            ref_points, ref_normals, unit = alternatives[k - 1]
             sub, subn = ref_points[pick], ref_normals[pick]
             fitted = [refit]
+
+    fitted_default = list(fitted)
+    choose()
     wide = turns = 0
     done: set = set()  # (turn index, yaw) searched
+
+    def found(before: float) -> None:
+        # A search step found a plausible placement: the templates are compared on it (a child's
+        # face turned fits no orientation of the default one well enough to end the search).
+        if not chosen and best_residual() < before and best_residual() <= RETRY_RESIDUAL_IOD * unit:
+            choose()
 
     def turned(k: int, yaw: float) -> None:
         nonlocal turns
         if (k, yaw) not in done:
             done.add((k, yaw))
+            before = best_residual()
             fit(placements(yaw, base=_AXIS_TURNS[k])[:TURN_CANDIDATES])
             turns += 1
+            found(before)
 
     lead = min(fitted, key=lambda c: c[1], default=None)
     bar = ORIENT_SEARCH_RESIDUAL_IOD * unit if lead is None else _orient_bar(unit, vertices, faces, lead[0])
+    if chosen and lead[1] > bar:
+        # Still a poor fit: the placement is wrong, not the template (a turned face, a body). The
+        # search runs with the default one, and the templates are compared again on what it finds.
+        chosen, compared, fitted = 0, [], fitted_default
+        ref_points, ref_normals, unit = default
+        sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
+        lead = min(fitted, key=lambda c: c[1])
+        bar = _orient_bar(unit, vertices, faces, lead[0])
     wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * unit, bar)
     if with_rotation and lead is not None and lead[1] > bar:
         # The best placement may only need more iterations (a face turned 20 degrees about an
@@ -726,8 +755,10 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         # fits without rotation and so fits more coarsely: it would search wide for a fifth of
         # ordinary faces.)
         for yaw in (0.0, -TRY_YAW_DEG, TRY_YAW_DEG):
+            before = best_residual()
             fit(placements(yaw, WIDE_SEARCH_PIXELS)[:WIDE_CANDIDATES])
             wide += 1
+            found(before)
             if best_residual() <= EARLY_ACCEPT_IOD * unit:
                 break
     if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD and best_residual() > bar:
@@ -748,13 +779,17 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             for base in _AXIS_TURNS:
                 if abs(base[1, longest]) < 0.5:
                     continue
+                before = best_residual()
                 fit(placements(0.0, WIDE_SEARCH_PIXELS, base=base)[:WIDE_CANDIDATES])
                 wide += 1
                 turns += 1
+                found(before)
                 if best_residual() <= bar:
                     break
     if not fitted:
         raise ValueError(failures[0] if failures else "no placement of the face template fits the mesh")
+    if (turns or wide) and not chosen:
+        choose()
     best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
     if axis_rank and subn is not None and len(fitted) > 1:
         best = _rank_by_axis_fit(fitted, best, sub, subn, pts, tn)

@@ -282,9 +282,11 @@ _CACHE: dict[tuple, _RefCache] = {}
 _ALTERNATIVES: dict[tuple, tuple] = {}
 
 
-def _alternatives(templates: tuple[Rig, ...], rc: "_RefCache") -> tuple:
-    """The other templates' positions, normals and IOD of the first one's frame-fit samples
-    (``rc.icp_vertices``: the same mesh), for :func:`rigging.frame.align_to_reference`."""
+def _alternatives(reference: Rig, rc: "_RefCache") -> tuple:
+    """The registration templates after the first (:func:`rigging.reference.registration_templates`):
+    their positions, normals and IOD of the first one's frame-fit samples (``rc.icp_vertices``: the
+    same mesh), for :func:`rigging.frame.align_to_reference`."""
+    templates = registration_templates(reference)
     if len(templates) < 2:
         return ()
     key = tuple(id(t) for t in templates) + (id(rc),)
@@ -594,8 +596,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     v_in, f_in, src_name = _validate(target)
     # The built-in reference is registered as MakeHuman's default human (same FPs and weights), or
     # as the same human at a younger age where the target fits that better (the frame search picks).
-    templates = registration_templates(reference or _shared_default_reference())
-    ref = templates[0]
+    given = reference or _shared_default_reference()
+    ref = registration_rig(given)
     if image_size is None:
         image_size = PAPER_IMAGE_SIZE if paper else IMAGE_SIZE
     rc = _ref_cache(ref, depth_fn, image_size)
@@ -648,11 +650,11 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                                         with_rotation=not paper, ref_normals=rc.normals[rc.icp_vertices],
                                         axis_rank=axis_fit, normals=vn_in,
                                         polish_iterations=0 if axis_fit and not FRAME_POLISH_WITH_AXES else 15,
-                                        alternatives=() if paper else _alternatives(templates, rc))
+                                        alternatives=() if paper else functools.partial(_alternatives, given, rc))
     except ValueError as exc:
         raise EasyrigError(f"{src_name}: could not find a face in the mesh ({exc})") from None
     if finfo["template"]:
-        ref = templates[finfo["template"]]
+        ref = registration_templates(given)[finfo["template"]]
         rc = _ref_cache(ref, depth_fn, image_size)
         rc.source = "memory"
         iod = rc.iod
