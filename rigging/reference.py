@@ -44,8 +44,13 @@ TEMPLATE_PATH = REFERENCE_PATH.with_name("template.npz")
 TEMPLATE_NAMES = ("", "age11", "age6", "age1")
 
 
-@functools.lru_cache(maxsize=None)
 def _template(name: str = "") -> Rig:
+    """The registration template ``name`` (of :data:`TEMPLATE_NAMES`), one object per process."""
+    return _load_template(name)  # (the cache keyed on the name alone: _template() is _template(""))
+
+
+@functools.lru_cache(maxsize=None)
+def _load_template(name: str) -> Rig:
     ref = _cached()
     sfx = f"_{name}" if name else ""
     with np.load(TEMPLATE_PATH) as z:
