@@ -57,14 +57,18 @@ TURN_CANDIDATES = 8
 #: 12k head in a Z-up file or upside down rigged in 0.61-0.69 s instead of 1.36-1.57 s; a whole
 #: body pays 0.73-0.87 -> 0.82-0.98 s (seeds 16001-16003).
 QUICK_TURNS = 4
+#: A placement turned more than UPRIGHT_DEG from the mesh as given is taken over the best upright
+#: one only where it fits better than this share of its residual: a face turned in its file fits
+#: its right turn several times better than any upright placement (0.01-0.035 against 0.06-0.25
+#: IOD), while a flat face (a 1-year-old's, seed12010's bust) that fits the search's bar poorly
+#: upright may fit the back of its head about as well (0.031 against 0.038 IOD).
+TURNED_MARGIN = 0.7
+UPRIGHT_DEG = 60.0
 
 
-def _orient_bar(iod: float, vertices: np.ndarray, faces: np.ndarray, sim: Similarity) -> float:
+def _orient_bar(iod: float, edge: float, sim: Similarity) -> float:
     """The residual (reference units) over which :func:`align_to_reference` tries the other axis
-    turns, for the target ``(vertices, faces)`` placed by ``sim``."""
-    from rigging.geometry import median_edge_length
-
-    edge = median_edge_length(vertices, faces)
+    turns, for a target of median edge length ``edge`` placed by ``sim``."""
     return max(ORIENT_SEARCH_RESIDUAL_IOD * iod, ORIENT_EDGE_SHARE * edge * sim.scale)
 
 
@@ -565,10 +569,10 @@ TEMPLATE_AXIS_MARGIN = 0.9
 def _pick_template(lead: tuple, iod: float, ref_points: np.ndarray, ref_normals: np.ndarray | None,
                    alternatives: Sequence[tuple[np.ndarray, np.ndarray, float]], pick: np.ndarray,
                    pts: np.ndarray, tn: np.ndarray, tree: KDTree) -> tuple[int, list[float], tuple | None]:
-    """Which template the target fits best from the lead placement ``(similarity, residual, score)``:
-    (index, 0 for the default one; every template's residual over its IOD, empty if none was
-    compared; the chosen one's (similarity, residual, score), None for the default). The caller
-    compares them only where ``lead`` fits worse than :data:`TEMPLATE_GATE_IOD`.
+    """Which template the target fits best from the lead placement ``(similarity, _, score)``:
+    (index, 0 for the default one; every template's residual over its IOD; the chosen one's
+    (similarity, residual, score) refitted from there). The caller compares them only where the
+    default one fits worse than :data:`TEMPLATE_GATE_IOD`.
 
     ``alternatives`` are in order of growing difference from the default (the younger ages): each
     is fitted from the best placement so far, and the chain stops at the first that fits worse (a
@@ -580,7 +584,8 @@ def _pick_template(lead: tuple, iod: float, ref_points: np.ndarray, ref_normals:
 
     sim0, res0 = refit(ref_points, ref_normals, lead[0])
     compared = [res0 / iod]
-    best, start = (0, None), sim0
+    default = (sim0, res0, lead[2])
+    best, start = (0, default), sim0
     for k, (p, n, unit) in enumerate(alternatives, 1):
         sim, res = refit(p, n, start)
         compared.append(res / unit)
@@ -588,7 +593,7 @@ def _pick_template(lead: tuple, iod: float, ref_points: np.ndarray, ref_normals:
             break
         best, start = (k, (sim, res, lead[2])), sim
     if not best[0] or compared[best[0]] >= TEMPLATE_MARGIN * compared[0] or ref_normals is None:
-        return 0, compared, None
+        return 0, compared, default
     # A face of other proportions fits the default template after its per-axis fit (which the
     # caller does next) as well as a younger one: the choice is confirmed on that fit's residual.
     k = best[0]
@@ -599,7 +604,7 @@ def _pick_template(lead: tuple, iod: float, ref_points: np.ndarray, ref_normals:
     compared += axis
     if axis[1] < TEMPLATE_AXIS_MARGIN * axis[0]:
         return k, compared, best[1]
-    return 0, compared, None
+    return 0, compared, default
 
 
 def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
@@ -626,7 +631,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     # The NCC runs on the target as given and, unless that already fits well
     # (:data:`EARLY_ACCEPT_IOD`), turned by +-TRY_YAW_DEG about Y: a face turned up to about 20 degrees
     # matches one of them; the ICP then picks the best and finds the exact rotation.
-    from rigging.geometry import used_vertices, vertex_normals
+    from rigging.geometry import median_edge_length, used_vertices, vertex_normals
 
     used = used_vertices(faces, len(vertices))
     pts = vertices[used]
@@ -689,32 +694,51 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     default = (ref_points, ref_normals, unit)
     chosen, compared = 0, []
 
-    def choose() -> None:
+    def choose(lead: tuple, final: bool = False) -> None:
+        # The templates compared from the placement ``lead``; the one chosen is fitted from then on.
+        # Before the search ends (not ``final``), a younger one is taken only where it fits as well
+        # as a face that needs no search (the orientation bar): on a wrong placement (a body's
+        # chest, the back of a head) a younger, flatter face may fit less badly than the default
+        # one, and the search must go on with the default one.
         nonlocal alternatives, chosen, compared, ref_points, ref_normals, unit, sub, subn, fitted
-        lead = min(fitted, key=lambda c: c[1], default=None)
-        if not (alternatives and with_rotation and lead is not None and lead[1] > TEMPLATE_GATE_IOD * unit):
+        if not (alternatives and with_rotation):
             return
         if callable(alternatives):
             alternatives = alternatives()
         if not alternatives:
             return
-        k, compared, refit = _pick_template(lead, unit, ref_points, ref_normals, alternatives, pick, pts, tn, tree)
-        if k:
+        k, compared, refit = _pick_template(lead, default[2], default[0], default[1], alternatives, pick, pts, tn,
+                                            tree)
+        if k and not final and refit[1] > _orient_bar(alternatives[k - 1][2], edge, refit[0]):
+            k = 0
+        if k or chosen:
             chosen = k
-            ref_points, ref_normals, unit = alternatives[k - 1]
-            sub, subn = ref_points[pick], ref_normals[pick]
+            ref_points, ref_normals, unit = alternatives[k - 1] if k else default
+            sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
             fitted = [refit]
 
-    fitted_default = list(fitted)
-    choose()
+    edge = median_edge_length(vertices, faces)
+    if fitted and best_residual() > TEMPLATE_GATE_IOD * unit:
+        choose(min(fitted, key=lambda c: c[1]))
     wide = turns = 0
     done: set = set()  # (turn index, yaw) searched
+
+    def best_fit() -> tuple:
+        # The best placement, upright unless a turned one fits much better (TURNED_MARGIN).
+        best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
+        if turns and rotation_angle_deg(best[0].rotation) > UPRIGHT_DEG:
+            upright = [c for c in fitted if rotation_angle_deg(c[0].rotation) <= UPRIGHT_DEG]
+            if upright:
+                u = min(upright, key=lambda c: c[1])
+                if best[1] > TURNED_MARGIN * u[1]:
+                    return u
+        return best
 
     def found(before: float) -> None:
         # A search step found a plausible placement: the templates are compared on it (a child's
         # face turned fits no orientation of the default one well enough to end the search).
-        if not chosen and best_residual() < before and best_residual() <= RETRY_RESIDUAL_IOD * unit:
-            choose()
+        if not chosen and TEMPLATE_GATE_IOD * unit < best_residual() < before:
+            choose(min(fitted, key=lambda c: c[1]))
 
     def turned(k: int, yaw: float) -> None:
         nonlocal turns
@@ -726,15 +750,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             found(before)
 
     lead = min(fitted, key=lambda c: c[1], default=None)
-    bar = ORIENT_SEARCH_RESIDUAL_IOD * unit if lead is None else _orient_bar(unit, vertices, faces, lead[0])
-    if chosen and lead[1] > bar:
-        # Still a poor fit: the placement is wrong, not the template (a turned face, a body). The
-        # search runs with the default one, and the templates are compared again on what it finds.
-        chosen, compared, fitted = 0, [], fitted_default
-        ref_points, ref_normals, unit = default
-        sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
-        lead = min(fitted, key=lambda c: c[1])
-        bar = _orient_bar(unit, vertices, faces, lead[0])
+    bar = ORIENT_SEARCH_RESIDUAL_IOD * unit if lead is None else _orient_bar(unit, edge, lead[0])
     wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * unit, bar)
     if with_rotation and lead is not None and lead[1] > bar:
         # The best placement may only need more iterations (a face turned 20 degrees about an
@@ -788,9 +804,11 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
                     break
     if not fitted:
         raise ValueError(failures[0] if failures else "no placement of the face template fits the mesh")
-    if (turns or wide) and not chosen:
-        choose()
-    best = min(fitted, key=lambda c: c[1])  # the first of equal residuals
+    if (turns or wide) and fitted and (chosen or best_residual() > TEMPLATE_GATE_IOD * unit):
+        # Compared again on the placement the search found (the first comparison may have been
+        # on a wrong one).
+        choose(best_fit(), final=True)
+    best = best_fit()
     if axis_rank and subn is not None and len(fitted) > 1:
         best = _rank_by_axis_fit(fitted, best, sub, subn, pts, tn)
     sim, res = best[0], best[1]
