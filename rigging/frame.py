@@ -554,7 +554,8 @@ def _rank_by_axis_fit(fitted: list, best: tuple, sub: np.ndarray, subn: np.ndarr
 
 #: Templates of other proportions (the built-in reference's younger humans, rigging.reference) are
 #: compared where the best placement fits the default one worse than this (IOD): adults fit it to
-#: 0.012-0.020 on the development faces, 11-year-olds 0.016-0.024, 6-year-olds 0.022-0.032 and
+#: 0.012-0.020 on the development faces (170 of the bench's 240 targets fit worse: coarse meshes
+#: and faces of other proportions), 11-year-olds 0.016-0.024, 6-year-olds 0.022-0.032 and
 #: 1-year-olds 0.038-0.049 (6 faces each, seeds 16130-16135) ...
 TEMPLATE_GATE_IOD = 0.018
 #: ... each refitted from that placement by this many ICP iterations (the default one too), and
@@ -562,8 +563,12 @@ TEMPLATE_GATE_IOD = 0.018
 TEMPLATE_ITERATIONS = 10
 TEMPLATE_MARGIN = 0.95
 #: ... and where, after a per-axis fit (:func:`fit_axis_scales`) of both, it still fits better than
-#: this share of the default one's residual.
-TEMPLATE_AXIS_MARGIN = 0.9
+#: this share of the default one's residual. Measured (ratio, younger over default) on the bench's
+#: 240 adult targets (seeds 12000-12039 x 6 variants; 40 reached this test): 0.89 at least (0.9
+#: took seed12034 as 11 years old: 1.6 -> 1.9 %); on 60 11-year-old targets (seeds 16150-16159 x
+#: 6 variants) 0.41-0.84 for 40 of them, the rest (decimated, re-tessellated) 0.85-1.02; 6-year-olds
+#: 0.22-0.84.
+TEMPLATE_AXIS_MARGIN = 0.85
 
 
 def _pick_template(lead: tuple, iod: float, ref_points: np.ndarray, ref_normals: np.ndarray | None,
