@@ -58,7 +58,8 @@ def _load_template(name: str) -> Rig:
         head = z["head_position" + sfx].astype(np.float64)
     tri = ref.faces[ref.fp_triangles]
     fp = np.einsum("fk,fkd->fd", ref.fp_barycentric, v[tri])
-    what = "MakeHuman default human" + (f", {name.removeprefix('age')} years" if name else "")
+    years = name.removeprefix("age")
+    what = "MakeHuman default human" + (f" at {years} year{'s' * (years != '1')}" if name else "")
     return Rig(vertices=v, faces=ref.faces, fp_positions=fp, head_position=head, joints=ref.joints,
                weights=ref.weights, fp_triangles=ref.fp_triangles, fp_barycentric=ref.fp_barycentric,
                vertex_ids=ref.vertex_ids, extras={**ref.extras, "registration_template": what})

@@ -96,7 +96,7 @@ def test_prepare_reference_stores_both_methods(tmp_path, monkeypatch):
     built = P.prepare_reference()
     # The full method's registration templates (the default human and its younger ages), the
     # paper method's one.
-    assert list(built)[:2] == ["full", "full (MakeHuman default human, 11 years)"] and len(built) == 5
+    assert list(built)[:2] == ["full", "full (MakeHuman default human at 11 years)"] and len(built) == 5
     assert set(built.values()) == {"built"} and built["paper"] == "built"
     assert len(list(tmp_path.glob("refcache-*.pkl"))) == 5
     monkeypatch.setattr(P, "_CACHE", {})

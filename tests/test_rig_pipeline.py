@@ -162,7 +162,7 @@ def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, mon
 
     face = make_face(16131, reference, units=FIXTURE_UNITS, age=0.0)
     r = P.rig(_mesh(face.vertices, face.faces), reference)
-    assert r.report["frame"]["template"] == "MakeHuman default human, 1 years"
+    assert r.report["frame"]["template"] == "MakeHuman default human at 1 year"
     res = r.report["frame"]["template_residuals_iod"]
     assert len(res) >= 4 and res[3] < 0.75 * res[0]  # the chain reached the 1-year-old's template
     assert _err(r.rig.fp_positions, face.fp_true) < 0.035
