@@ -283,7 +283,13 @@ def main(argv=None) -> int:
                     help="first seed (development: 100; the final benchmark: 0)")
     ap.add_argument("--per-fp", action="store_true", help="also print each FP's median / p90 error")
     ap.add_argument("--no-speed", action="store_true")
-    ap.add_argument("--age", type=float, default=None,
+    def age_slider(text: str) -> float:
+        x = float(text)
+        if not 0.0 <= x <= 1.0:
+            raise argparse.ArgumentTypeError(f"MakeHuman's age slider runs from 0 to 1; got {text}")
+        return x
+
+    ap.add_argument("--age", type=age_slider, default=None,
                     help="every face at this MakeHuman age slider value (0: 1 year, 0.09375: 6 years, 0.1875: "
                          "11 years, 0.5: 25 years, 1: 90 years); default random, 25 to 51 years")
     ap.add_argument("--all-units", action=argparse.BooleanOptionalAction, default=True,

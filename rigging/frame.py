@@ -573,7 +573,7 @@ TEMPLATE_AXIS_MARGIN = 0.85
 
 def _pick_template(lead: tuple, iod: float, ref_points: np.ndarray, ref_normals: np.ndarray | None,
                    alternatives: Sequence[tuple[np.ndarray, np.ndarray, float]], pick: np.ndarray,
-                   pts: np.ndarray, tn: np.ndarray, tree: KDTree) -> tuple[int, list[float], tuple | None]:
+                   pts: np.ndarray, tn: np.ndarray, tree: KDTree) -> tuple[int, list[float], tuple]:
     """Which template the target fits best from the lead placement ``(similarity, _, score)``:
     (index, 0 for the default one; every template's residual over its IOD; the chosen one's
     (similarity, residual, score) refitted from there). The caller compares them only where the

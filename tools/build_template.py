@@ -20,8 +20,8 @@ unchanged: the same FPs, anchored to the same hm08 triangles, and the same weigh
 The default human is MakeHuman's own, not a fit to any evaluation set.
 
 Children. The same default human at younger ages (MakeHuman's age slider: 0 is 1 year, 0.1875 is
-11 years, 0.5 is 25 years, linear between; its "baby", "child" and "young" macros and the
-universal ones of the same age), stored beside it (:data:`AGE_TEMPLATES`). A child's face is not an
+11 years, 0.5 is 25 years, linear between; its "baby", "child" and "young" macros, whose
+universal targets of average muscle and weight are empty), stored beside it (:data:`AGE_TEMPLATES`). A child's face is not an
 adult's scaled: the eyes sit lower on a larger cranium, the nose and jaw are small; registered
 against the adult, 1-year-olds rigged at 5.6 % of the IOD (median FP error over 6 faces, max
 10.3 %) and 6-year-olds at 2.8 %, against 2.3 % and 1.9 % against a template of their own age.
