@@ -571,45 +571,38 @@ TEMPLATE_MARGIN = 0.95
 TEMPLATE_AXIS_MARGIN = 0.85
 
 
-def _pick_template(lead: tuple, iod: float, ref_points: np.ndarray, ref_normals: np.ndarray | None,
-                   alternatives: Sequence[tuple[np.ndarray, np.ndarray, float]], pick: np.ndarray,
+def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray | None, float]], pick: np.ndarray,
                    pts: np.ndarray, tn: np.ndarray, tree: KDTree) -> tuple[int, list[float], tuple]:
-    """Which template the target fits best from the lead placement ``(similarity, _, score)``:
-    (index, 0 for the default one; every template's residual over its IOD; the chosen one's
-    (similarity, residual, score) refitted from there). The caller compares them only where the
-    default one fits worse than :data:`TEMPLATE_GATE_IOD`.
+    """Which of ``templates`` (each its samples' points, normals and IOD; the default one first, then
+    the others in order of growing difference from it: the younger ages) the target fits best from
+    the lead placement ``(similarity, _, score)``: (its index, 0 for the default one; every
+    template's residual over its IOD; its (similarity, residual, score) refitted from there). The
+    caller compares them only where the default one fits worse than :data:`TEMPLATE_GATE_IOD`.
 
-    ``alternatives`` are in order of growing difference from the default (the younger ages): each
-    is fitted from the best placement so far, and the chain stops at the first that fits worse (a
-    1-year-old's placement on the adult is too far off for its own template's ICP to recover in
-    a few iterations; from the 6-year-old's it does)."""
-    def refit(p, n, start):
-        return refine_similarity(p[pick], pts, start, iterations=TEMPLATE_ITERATIONS, tree=tree,
-                                 ref_normals=None if n is None else n[pick], target_normals=tn)
-
-    sim0, res0 = refit(ref_points, ref_normals, lead[0])
-    compared = [res0 / iod]
-    default = (sim0, res0, lead[2])
-    best, start = (0, default), sim0
-    for k, (p, n, unit) in enumerate(alternatives, 1):
-        sim, res = refit(p, n, start)
+    Each is fitted from the best placement so far, and the chain stops at the first that fits
+    worse (a 1-year-old's placement on the adult is too far off for its own template's ICP to
+    recover in a few iterations; from the 6-year-old's it does)."""
+    compared, fits = [], []
+    start = lead[0]
+    for k, (p, n, unit) in enumerate(templates):
+        sim, res = refine_similarity(p[pick], pts, start, iterations=TEMPLATE_ITERATIONS, tree=tree,
+                                     ref_normals=None if n is None else n[pick], target_normals=tn)
         compared.append(res / unit)
-        if compared[-1] >= min(compared[:-1]):
+        fits.append((sim, res, lead[2]))
+        if k and compared[-1] >= min(compared[:-1]):
             break
-        best, start = (k, (sim, res, lead[2])), sim
-    if not best[0] or compared[best[0]] >= TEMPLATE_MARGIN * compared[0] or ref_normals is None:
-        return 0, compared, default
+        start = sim
+    k = int(np.argmin(compared))
+    if not k or compared[k] >= TEMPLATE_MARGIN * compared[0] or templates[0][1] is None:
+        return 0, compared, fits[0]
     # A face of other proportions fits the default template after its per-axis fit (which the
     # caller does next) as well as a younger one: the choice is confirmed on that fit's residual.
-    k = best[0]
-    axis = []
-    for (p, n, unit), sim in (((ref_points, ref_normals, iod), sim0), (alternatives[k - 1], best[1][0])):
-        axis.append(fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T,
-                                    iterations=AXIS_RANK_ITERATIONS)[3] / unit)
+    axis = [fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T, iterations=AXIS_RANK_ITERATIONS)[3] / unit
+            for (p, n, unit), (sim, _, _) in ((templates[0], fits[0]), (templates[k], fits[k]))]
     compared += axis
     if axis[1] < TEMPLATE_AXIS_MARGIN * axis[0]:
-        return k, compared, best[1]
-    return 0, compared, default
+        return k, compared, fits[k]
+    return 0, compared, fits[0]
 
 
 def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
@@ -712,8 +705,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             alternatives = alternatives()
         if not alternatives:
             return
-        k, compared, refit = _pick_template(lead, default[2], default[0], default[1], alternatives, pick, pts, tn,
-                                            tree)
+        k, compared, refit = _pick_template(lead, [default, *alternatives], pick, pts, tn, tree)
         if k and not final and refit[1] > _orient_bar(alternatives[k - 1][2], edge, refit[0]):
             k = 0
         if k or chosen:

@@ -345,7 +345,8 @@ def prepare_reference(reference: Rig | None = None) -> dict[str, str]:
         # The paper method registers against the first template only.
         for i, ref in enumerate(templates if method == "full" else templates[:1]):
             c = _ref_cache(ref, None, size)
-            out[method if not i else f"{method} ({ref.extras.get('registration_template', i)})"], c.source = c.source, "memory"
+            name = method if not i else f"{method} ({ref.extras.get('registration_template', i)})"
+            out[name], c.source = c.source, "memory"
     return out
 
 

@@ -21,8 +21,9 @@ The default human is MakeHuman's own, not a fit to any evaluation set.
 
 Children. The same default human at younger ages (MakeHuman's age slider: 0 is 1 year, 0.1875 is
 11 years, 0.5 is 25 years, linear between; its "baby", "child" and "young" macros, whose
-universal targets of average muscle and weight are empty), stored beside it (:data:`AGE_TEMPLATES`). A child's face is not an
-adult's scaled: the eyes sit lower on a larger cranium, the nose and jaw are small; registered
+universal targets of average muscle and weight are empty), stored beside it
+(:data:`AGE_TEMPLATES`). A child's face is not an adult's scaled: the eyes sit lower on a larger
+cranium, the nose and jaw are small; registered
 against the adult, 1-year-olds rigged at 5.6 % of the IOD (median FP error over 6 faces, max
 10.3 %) and 6-year-olds at 2.8 %, against 2.3 % and 1.9 % against a template of their own age.
 ``rigging.frame.align_to_reference`` picks the template whose surface the target fits best.
@@ -36,7 +37,7 @@ import numpy as np
 from rigging.reference import TEMPLATE_PATH, load_reference
 from rigging.rig import fp_index
 from tools import makehuman
-from tools.evalfaces import ETHNICITIES, age_macros
+from tools.evalfaces import ETHNICITIES, age_macros, morphed_base
 
 
 #: The younger templates: name -> MakeHuman age slider value (see the module docstring).
@@ -62,13 +63,8 @@ def default_human_targets(age: float = 0.5) -> dict[str, float]:
 
 def build(age: float = 0.5) -> dict:
     ref = load_reference()
-    base = makehuman.base_mesh()
     targets = default_human_targets(age)
-    morphed = base.vertices.copy()
-    for path in sorted(targets):
-        idx, off = makehuman.read_target(path)
-        np.add.at(morphed, idx, targets[path] * off)
-    v = morphed[ref.vertex_ids] * makehuman.HM08_TO_METRES
+    v = morphed_base(targets)[ref.vertex_ids] * makehuman.HM08_TO_METRES
     # The head centre (the root joint's pivot) follows the morph by the affine map that best
     # carries the reference's vertices onto the template's.
     a = np.c_[ref.vertices, np.ones(len(v))]

@@ -435,7 +435,7 @@ def _unit_name(path: str) -> str:
     return path.rsplit("/", 1)[1].removesuffix(".target.gz")
 
 
-def _morphed_base(targets: dict[str, float]) -> np.ndarray:
+def morphed_base(targets: dict[str, float]) -> np.ndarray:
     """hm08's base vertices (decimetres, every vertex) with the shape targets applied at their weights."""
     morphed = makehuman.base_mesh().vertices.copy()
     for path in sorted(targets):
@@ -479,7 +479,7 @@ def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float 
     targets = random_shape(rng, shape_strength=shape_strength, age=age)
     base = makehuman.base_mesh()
     n = len(base.vertices)
-    morphed = _morphed_base(targets)
+    morphed = morphed_base(targets)
     ids = ref.vertex_ids
     verts = morphed[ids] * makehuman.HM08_TO_METRES
     faces = ref.faces.copy()
@@ -827,7 +827,7 @@ def with_helpers(face: EvalFace, names: Sequence[str] = FACE_HELPERS) -> HelperP
         raise ValueError(f"with_helpers takes a base face (variant base/m); got {face.variant}")
     base = makehuman.base_mesh()
     n_all = len(base.vertices)
-    morphed = _morphed_base(face.shape_weights)
+    morphed = morphed_base(face.shape_weights)
     verts, tris, parts, ids = [face.vertices], [face.faces], {}, []
     n = len(face.vertices)
     for name in names:
