@@ -609,8 +609,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
                        *, depth_fn: DepthFn | None = None, with_rotation: bool = True,
                        ref_normals: np.ndarray | None = None, axis_rank: bool = False,
                        polish_iterations: int = 15, normals: np.ndarray | None = None,
-                       alternatives: Sequence[tuple[np.ndarray, np.ndarray, float]]
-                       | Callable[[], Sequence[tuple[np.ndarray, np.ndarray, float]]] = ()
+                       alternatives: Sequence[tuple] | Callable[[], Sequence[tuple]] = ()
                        ) -> tuple[Similarity, dict]:
     """The similarity target -> reference frame: face location by NCC, then trimmed ICP from each
     candidate placement; the candidate whose ICP fits best (residual over the reference IOD) wins
@@ -619,8 +618,10 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     ``polish_iterations`` of ICP on all ``ref_points`` (0: the winner's fit on the 600-point
     subsample as it is, for a caller whose next fit uses them all). ``normals``: the target's vertex
     normals, if the caller has them. ``alternatives``: other templates' positions of the same
-    samples (points, normals, IOD), of other proportions (:func:`_pick_template`), or a callable
-    giving them when they are needed; the one chosen is fitted from then on.
+    samples (points, normals, IOD and, optionally, a callable giving its :class:`FaceTemplate`, for
+    a face the default one's depth template does not find), of other proportions
+    (:func:`_pick_template`), or a callable giving them when they are needed; the one chosen is
+    fitted from then on.
 
     Returns (similarity, info) with info keys ``ncc``, ``residual_iod``, ``rotation_deg``,
     ``yaws_searched`` (1, or 3 with the turned searches), ``template`` (0: ``ref_points``, k: the
@@ -642,14 +643,16 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
     c = vertices.mean(0)
     unit = template.iod  # the residuals' unit: the IOD of the template fitted
 
-    def placements(yaw: float, pixels: int = SEARCH_PIXELS, base: np.ndarray | None = None) -> list:
+    def placements(yaw: float, pixels: int = SEARCH_PIXELS, base: np.ndarray | None = None,
+                   face: FaceTemplate | None = None) -> list:
         a = np.radians(yaw)
         rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
         if base is not None:
             rot = rot @ base
         turn = Similarity(1.0, rot, c - rot @ c)
         try:
-            loc = locate_face(template, turn(vertices), faces, depth_fn=depth_fn, pixels=pixels)
+            loc = locate_face(template if face is None else face, turn(vertices), faces, depth_fn=depth_fn,
+                              pixels=pixels)
         except ValueError as exc:
             failures.append(str(exc))
             return []  # nothing to match from this side
@@ -705,12 +708,12 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             alternatives = alternatives()
         if not alternatives:
             return
-        k, compared, refit = _pick_template(lead, [default, *alternatives], pick, pts, tn, tree)
+        k, compared, refit = _pick_template(lead, [default, *(a[:3] for a in alternatives)], pick, pts, tn, tree)
         if k and not final and refit[1] > _orient_bar(alternatives[k - 1][2], edge, refit[0]):
             k = 0
         if k or chosen:
             chosen = k
-            ref_points, ref_normals, unit = alternatives[k - 1] if k else default
+            ref_points, ref_normals, unit = alternatives[k - 1][:3] if k else default
             sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
             fitted = [refit]
 
@@ -746,6 +749,40 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             turns += 1
             found(before)
 
+    young_fits: list = []  # (similarity, residual, score, template index) of younger_search
+
+    def younger_search(pixels: int) -> None:
+        # The default face's depth template may find no placement of a child's face that its ICP
+        # can recover (a 1-year-old's face in its whole body or bust: eyes lower on a larger
+        # cranium; seed16229's body, seed12017's bust): the face is searched for with each
+        # younger template's own depth template, on the search's image (a bust) and then, with
+        # the default one's, on the finer one (a body), each placement fitted to its template;
+        # where the best fit of all (residual over its template's IOD) clears the orientation bar,
+        # it is taken, and the templates are compared again at the end of the search
+        # (:func:`_pick_template`). A placement on a small part of a coarse mesh (a hand) may
+        # clear the bar, which grows with the edge length it places (seed16229's body: 0.0100
+        # against 0.0101 at five times the face's scale), but it fits worse than the face.
+        nonlocal alternatives, chosen, ref_points, ref_normals, unit, sub, subn, fitted
+        if callable(alternatives):
+            alternatives = alternatives()
+        if not (pixels and with_rotation):
+            return
+        for k, alt in enumerate(alternatives, 1):
+            if len(alt) < 4 or alt[3] is None:
+                continue
+            p, n = alt[0], alt[1]
+            face = alt[3]() if callable(alt[3]) else alt[3]
+            ksubn = None if n is None else n[pick]
+            young_fits.extend((*refine_similarity(p[pick], pts, init, iterations=FIT_ITERATIONS, with_rotation=True,
+                                                  tree=tree, ref_normals=ksubn, target_normals=tn), score, k)
+                              for score, init in placements(0.0, pixels, face=face)[:CANDIDATES])
+        lead = min(young_fits, key=lambda c: c[1] / alternatives[c[3] - 1][2], default=None)
+        if lead is not None and lead[1] <= _orient_bar(alternatives[lead[3] - 1][2], edge, lead[0]):
+            chosen = lead[3]
+            ref_points, ref_normals, unit = alternatives[chosen - 1][:3]
+            sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
+            fitted = [c[:3] for c in young_fits if c[3] == chosen]
+
     lead = min(fitted, key=lambda c: c[1], default=None)
     bar = ORIENT_SEARCH_RESIDUAL_IOD * unit if lead is None else _orient_bar(unit, edge, lead[0])
     wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * unit, bar)
@@ -762,6 +799,8 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             turned(k, 0.0)
             if best_residual() <= bar:
                 break
+    if with_rotation and best_residual() > wide_bar:
+        younger_search(SEARCH_PIXELS)
     if WIDE_SEARCH_PIXELS and with_rotation and best_residual() > wide_bar:
         # Still no fit: the face may be a small part of the mesh (a whole body, a scene): search
         # again on a finer image of the whole extent. (Not for the paper method's frame, which
@@ -774,6 +813,8 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             found(before)
             if best_residual() <= EARLY_ACCEPT_IOD * unit:
                 break
+    if with_rotation and best_residual() > wide_bar:
+        younger_search(WIDE_SEARCH_PIXELS)
     if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD and best_residual() > bar:
         # Still a poor fit: the face may look along another axis (a Z-up export, a face looking
         # down -Z, upside down): the other 23 axis-aligned turns, the likeliest first, each as
@@ -801,7 +842,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
                     break
     if not fitted:
         raise ValueError(failures[0] if failures else "no placement of the face template fits the mesh")
-    if (turns or wide) and fitted and (chosen or best_residual() > TEMPLATE_GATE_IOD * unit):
+    if (turns or wide or young_fits) and fitted and (chosen or best_residual() > TEMPLATE_GATE_IOD * unit):
         # Compared again on the placement the search found (the first comparison may have been
         # on a wrong one).
         choose(best_fit(), final=True)

@@ -285,7 +285,8 @@ _ALTERNATIVES: dict[tuple, tuple] = {}
 def _alternatives(reference: Rig, rc: "_RefCache") -> tuple:
     """The registration templates after the first (:func:`rigging.reference.registration_templates`):
     their positions, normals and IOD of the first one's frame-fit samples (``rc.icp_vertices``: the
-    same mesh), for :func:`rigging.frame.align_to_reference`."""
+    same mesh), and a callable giving its face template for the face search (made once, when
+    first needed), for :func:`rigging.frame.align_to_reference`."""
     templates = registration_templates(reference)
     if len(templates) < 2:
         return ()
@@ -293,7 +294,9 @@ def _alternatives(reference: Rig, rc: "_RefCache") -> tuple:
     if key not in _ALTERNATIVES:
         icp = rc.icp_vertices
         _ALTERNATIVES.clear()
-        _ALTERNATIVES[key] = tuple((t.vertices[icp], vertex_normals(t.vertices, t.faces)[icp], t.iod)
+        _ALTERNATIVES[key] = tuple((t.vertices[icp], vertex_normals(t.vertices, t.faces)[icp], t.iod,
+                                    functools.cache(functools.partial(make_template, t.vertices, t.faces,
+                                                                      t.fp_positions, t.iod)))
                                    for t in templates[1:])
     return _ALTERNATIVES[key]
 

@@ -173,6 +173,23 @@ def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, mon
     assert _err(r.rig.fp_positions, face.fp_true) > 0.045
 
 
+@pytest.mark.parametrize("seed, variant, wide", [(12017, "shoulders/mm_moved", 0), (16229, "body/cm_rotated", 3)])
+def test_a_babys_bust_or_body_is_searched_for_with_a_template_of_its_age(reference, seed, variant, wide):
+    """A 1-year-old's bust or whole body: the default human's depth template finds no placement of
+    its face that the ICP recovers, and the search took the back of its head (101 and 131 % before);
+    the younger templates' own depth templates find it (rigging.frame's ``younger_search``), a bust
+    on the search's image before the finer image's search for a body (``wide_searches``)."""
+    from rigging.pipeline import rig
+    from tools.evalfaces import FIXTURE_UNITS, eval_set
+
+    face = next(iter(eval_set([seed], [variant], reference=reference, units=FIXTURE_UNITS, age=0.0)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["template"] == "MakeHuman default human at 1 year"
+    assert r.report["frame"]["rotation_deg"] < 30  # upright, not the back of the head
+    assert r.report["frame"]["wide_searches"] == wide
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.04
+
+
 @pytest.mark.parametrize("z_up", [False, True])
 def test_a_whole_body_is_searched_for_its_face(reference, z_up):
     """A whole MakeHuman figure (its face about a twenty-seventh of its height, 3.6 pixels per IOD
