@@ -758,8 +758,8 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         # younger template's own depth template, on the search's image (a bust) and then, with
         # the default one's, on the finer one (a body), each placement fitted to its template;
         # where the best fit of all (residual over its template's IOD) clears the orientation bar,
-        # it is taken, and the templates are compared again at the end of the search
-        # (:func:`_pick_template`). A placement on a small part of a coarse mesh (a hand) may
+        # it is taken (else it is compared with what the rest of the search finds, at its end),
+        # and the templates are compared again at the end of the search (:func:`_pick_template`). A placement on a small part of a coarse mesh (a hand) may
         # clear the bar, which grows with the edge length it places (seed16229's body: 0.0100
         # against 0.0101 at five times the face's scale), but it fits worse than the face.
         nonlocal alternatives, chosen, ref_points, ref_normals, unit, sub, subn, fitted
@@ -799,7 +799,9 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             turned(k, 0.0)
             if best_residual() <= bar:
                 break
-    if with_rotation and best_residual() > wide_bar:
+    if with_rotation and best_residual() > bar:
+        # (Over the orientation bar, not the wide search's: a 1-year-old's bust, seed16281, fit the
+        # default human at 0.044 IOD, under the wide search's bar, and the turns found its back.)
         younger_search(SEARCH_PIXELS)
     if WIDE_SEARCH_PIXELS and with_rotation and best_residual() > wide_bar:
         # Still no fit: the face may be a small part of the mesh (a whole body, a scene): search
@@ -842,6 +844,20 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
                     break
     if not fitted:
         raise ValueError(failures[0] if failures else "no placement of the face template fits the mesh")
+    if young_fits and not chosen and fitted:
+        # No younger template cleared the bar, and the search found nothing better: its best fit
+        # is taken where it fits better than the best placement (upright, better than a turned one
+        # by TURNED_MARGIN, as best_fit()). A 1-year-old's body (seed16284) fits its face no
+        # template better than 0.04 IOD, and the back of its head at 0.057.
+        lead = min(young_fits, key=lambda c: c[1] / alternatives[c[3] - 1][2])
+        k = lead[3]
+        mine, best = lead[1] / alternatives[k - 1][2], best_fit()
+        turned_best = rotation_angle_deg(best[0].rotation) > UPRIGHT_DEG >= rotation_angle_deg(lead[0].rotation)
+        if mine < best[1] / unit * (1.0 / TURNED_MARGIN if turned_best else 1.0):
+            chosen = k
+            ref_points, ref_normals, unit = alternatives[k - 1][:3]
+            sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
+            fitted = [c[:3] for c in young_fits if c[3] == k]
     if (turns or wide or young_fits) and fitted and (chosen or best_residual() > TEMPLATE_GATE_IOD * unit):
         # Compared again on the placement the search found (the first comparison may have been
         # on a wrong one).
