@@ -755,14 +755,15 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         # The default face's depth template may find no placement of a child's face that its ICP
         # can recover (a 1-year-old's face in its whole body or bust: eyes lower on a larger
         # cranium; seed16229's body, seed12017's bust): the face is searched for with each
-        # younger template's own depth template, on the search's image (a bust) and then, with
-        # the default one's, on the finer one (a body), each placement fitted to its template;
-        # where the best fit of all (residual over its template's IOD) clears the orientation bar,
-        # it is taken (else it is compared with what the rest of the search finds, at its end),
-        # and the templates are compared again at the end of the search (:func:`_pick_template`). A placement on a small part of a coarse mesh (a hand) may
-        # clear the bar, which grows with the edge length it places (seed16229's body: 0.0100
-        # against 0.0101 at five times the face's scale), but it fits worse than the face.
-        nonlocal alternatives, chosen, ref_points, ref_normals, unit, sub, subn, fitted
+        # younger template's own depth template, after the default one's searches (on the
+        # search's image, then on the finer one), each placement fitted to its template; where
+        # the best fit of all (residual over its template's IOD) clears the orientation bar, it is
+        # taken (else it is compared with what the rest of the search finds, at its end), and the
+        # templates are compared again at the end of the search (:func:`_pick_template`). A
+        # placement on a small part of a coarse mesh (a hand) may clear the bar, which grows with
+        # the edge length it places (seed16229's body: 0.0100 against 0.0101 at five times the
+        # face's scale), but it fits worse than the face.
+        nonlocal alternatives, chosen, ref_points, ref_normals, unit, sub, subn, fitted, bar, wide_bar
         if callable(alternatives):
             alternatives = alternatives()
         if not (pixels and with_rotation):
@@ -782,6 +783,8 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             ref_points, ref_normals, unit = alternatives[chosen - 1][:3]
             sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
             fitted = [c[:3] for c in young_fits if c[3] == chosen]
+            bar = _orient_bar(unit, edge, lead[0])  # the bars in the chosen template's unit
+            wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * unit, bar)
 
     lead = min(fitted, key=lambda c: c[1], default=None)
     bar = ORIENT_SEARCH_RESIDUAL_IOD * unit if lead is None else _orient_bar(unit, edge, lead[0])
@@ -799,10 +802,6 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             turned(k, 0.0)
             if best_residual() <= bar:
                 break
-    if with_rotation and best_residual() > bar:
-        # (Over the orientation bar, not the wide search's: a 1-year-old's bust, seed16281, fit the
-        # default human at 0.044 IOD, under the wide search's bar, and the turns found its back.)
-        younger_search(SEARCH_PIXELS)
     if WIDE_SEARCH_PIXELS and with_rotation and best_residual() > wide_bar:
         # Still no fit: the face may be a small part of the mesh (a whole body, a scene): search
         # again on a finer image of the whole extent. (Not for the paper method's frame, which
@@ -815,8 +814,12 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             found(before)
             if best_residual() <= EARLY_ACCEPT_IOD * unit:
                 break
-    if with_rotation and best_residual() > wide_bar:
-        younger_search(WIDE_SEARCH_PIXELS)
+    # The younger templates' searches, where the default one's found nothing that fits as well as
+    # the orientation bar asks (not only the wide search's: a 1-year-old's bust, seed16281, fit the
+    # default human at 0.044 IOD, under the wide search's bar, and the turns found its back).
+    for pixels in (SEARCH_PIXELS, WIDE_SEARCH_PIXELS):
+        if with_rotation and best_residual() > bar:
+            younger_search(pixels)
     if with_rotation and ORIENT_SEARCH_RESIDUAL_IOD and best_residual() > bar:
         # Still a poor fit: the face may look along another axis (a Z-up export, a face looking
         # down -Z, upside down): the other 23 axis-aligned turns, the likeliest first, each as

@@ -173,15 +173,16 @@ def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, mon
     assert _err(r.rig.fp_positions, face.fp_true) > 0.045
 
 
-@pytest.mark.parametrize("seed, variant, wide", [(12017, "shoulders/mm_moved", 0), (16281, "shoulders/mm_rotated", 0),
+@pytest.mark.parametrize("seed, variant, wide", [(12017, "shoulders/mm_moved", 3), (16281, "shoulders/mm_rotated", 0),
                                                  (16229, "body/cm_rotated", 3), (16277, "body/m_moved", 10)])
 def test_a_babys_bust_or_body_is_searched_for_with_a_template_of_its_age(reference, seed, variant, wide):
     """A 1-year-old's bust or whole body: the default human's depth template finds no placement of
     its face that the ICP recovers, and the search took the back of its head or its chest (101, 35,
     131 and 350 % before); the younger templates' own depth templates find it (rigging.frame's
-    ``younger_search``): a bust on the search's image before the finer image's search for a body
-    (``wide_searches``), and where no template fits the face as well as the orientation bar asks
-    (seed16277's body: 0.036 IOD at best) it is still taken at the end over the back of its head."""
+    ``younger_search``, after the default one's searches: ``wide_searches``, none where the default
+    one's fit was under the wide search's bar, seed16281's), and where no template fits the face as
+    well as the orientation bar asks (seed16277's body: 0.036 IOD at best) it is still taken at the
+    end over the back of its head."""
     from rigging.pipeline import rig
     from tools.evalfaces import FIXTURE_UNITS, eval_set
 
