@@ -3,6 +3,7 @@
     python -m bench.rig_bench                      # 40 faces x the quick variants (long)
     python -m bench.rig_bench --faces 10 --variants base/m decimated_2k/mm_shifted face_crop/m
     python -m bench.rig_bench --age 0 ...          # every face 1 year old (MakeHuman's age slider)
+    python -m bench.rig_bench --ethnicity asian ... # every face of one ethnicity alone
 
 Prints, for easyrig (``paper`` and ``full``) and the baselines (a) similarity alignment plus
 closest-point transfer and (b) trimesh's ``nricp_amberg`` with no landmarks: FP error over the IOD
@@ -292,6 +293,9 @@ def main(argv=None) -> int:
     ap.add_argument("--age", type=age_slider, default=None,
                     help="every face at this MakeHuman age slider value (0: 1 year, 0.09375: 6 years, 0.1875: "
                          "11 years, 0.5: 25 years, 1: 90 years); default random, 25 to 51 years")
+    ap.add_argument("--ethnicity", choices=("african", "asian", "caucasian"), default=None,
+                    help="every face of this one ethnicity (MakeHuman's ethnic sliders at 1, 0, 0); default a "
+                         "random mix")
     ap.add_argument("--all-units", action=argparse.BooleanOptionalAction, default=True,
                     help="deformation ratio over all 34 expression units (the metric; default) or, with "
                          "--no-all-units, over the four of FIXTURE_UNITS alone (faster)")
@@ -300,10 +304,11 @@ def main(argv=None) -> int:
     ref = default_reference()
     seeds = range(args.seed_start, args.seed_start + args.faces)
     print(f"{args.faces} faces (seeds {seeds.start}..{seeds.stop - 1}"
-          f"{'' if args.age is None else f', age slider {args.age}'}) x {len(args.variants)} variants: "
+          f"{'' if args.age is None else f', age slider {args.age}'}"
+          f"{'' if args.ethnicity is None else f', {args.ethnicity}'}) x {len(args.variants)} variants: "
           f"{', '.join(args.variants)}")
     faces = eval_set(seeds, args.variants, reference=ref, units=None if args.all_units else FIXTURE_UNITS,
-                     age=args.age)
+                     age=args.age, one_ethnicity=args.ethnicity)
     res = evaluate(faces, ref, args.methods)
     print_accuracy(res)
     if args.per_fp:

@@ -569,10 +569,14 @@ TEMPLATE_MARGIN = 0.95
 #: 6 variants) 0.41-0.84 for 40 of them, the rest (decimated, re-tessellated) 0.85-1.02; 6-year-olds
 #: 0.22-0.84.
 TEMPLATE_AXIS_MARGIN = 0.85
+#: ... and this for a one-ethnicity template (rigging.reference.ETHNIC_TEMPLATE_NAMES, the
+#: ``siblings`` of :func:`_pick_template`).
+TEMPLATE_SIBLING_AXIS_MARGIN = 0.9
 
 
 def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray | None, float]], pick: np.ndarray,
-                   pts: np.ndarray, tn: np.ndarray, tree: KDTree) -> tuple[int, list[float], tuple]:
+                   pts: np.ndarray, tn: np.ndarray, tree: KDTree, siblings: Sequence[bool] = ()
+                   ) -> tuple[int, list[float], tuple]:
     """Which of ``templates`` (each its samples' points, normals and IOD; the default one first, then
     the others in order of growing difference from it: the younger ages) the target fits best from
     the lead placement ``(similarity, _, score)``: (its index, 0 for the default one; every
@@ -581,16 +585,26 @@ def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray
 
     Each is fitted from the best placement so far, and the chain stops at the first that fits
     worse (a 1-year-old's placement on the adult is too far off for its own template's ICP to
-    recover in a few iterations; from the 6-year-old's it does)."""
+    recover in a few iterations; from the 6-year-old's it does). ``siblings[k - 1]``: the k-th
+    template is not in the chain but fitted from the default one's fit (the one-ethnicity ones,
+    which differ from it a little each in its own way); a template the chain stopped before is not
+    compared (residual inf)."""
     compared, fits = [], []
-    start = lead[0]
+    start, chain = lead[0], True
     for k, (p, n, unit) in enumerate(templates):
-        sim, res = refine_similarity(p[pick], pts, start, iterations=TEMPLATE_ITERATIONS, tree=tree,
-                                     ref_normals=None if n is None else n[pick], target_normals=tn)
+        sibling = bool(k and k - 1 < len(siblings) and siblings[k - 1])
+        if k and not sibling and not chain:
+            compared.append(np.inf)
+            fits.append(None)
+            continue
+        sim, res = refine_similarity(p[pick], pts, fits[0][0] if sibling else start, iterations=TEMPLATE_ITERATIONS,
+                                     tree=tree, ref_normals=None if n is None else n[pick], target_normals=tn)
         compared.append(res / unit)
         fits.append((sim, res, lead[2]))
+        if sibling:
+            continue
         if k and compared[-1] >= min(compared[:-1]):
-            break
+            chain = False
         start = sim
     k = int(np.argmin(compared))
     if not k or compared[k] >= TEMPLATE_MARGIN * compared[0] or templates[0][1] is None:
@@ -600,7 +614,8 @@ def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray
     axis = [fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T, iterations=AXIS_RANK_ITERATIONS)[3] / unit
             for (p, n, unit), (sim, _, _) in ((templates[0], fits[0]), (templates[k], fits[k]))]
     compared += axis
-    if axis[1] < TEMPLATE_AXIS_MARGIN * axis[0]:
+    sibling = k - 1 < len(siblings) and siblings[k - 1]
+    if axis[1] < (TEMPLATE_SIBLING_AXIS_MARGIN if sibling else TEMPLATE_AXIS_MARGIN) * axis[0]:
         return k, compared, fits[k]
     return 0, compared, fits[0]
 
@@ -708,7 +723,8 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             alternatives = alternatives()
         if not alternatives:
             return
-        k, compared, refit = _pick_template(lead, [default, *(a[:3] for a in alternatives)], pick, pts, tn, tree)
+        k, compared, refit = _pick_template(lead, [default, *(a[:3] for a in alternatives)], pick, pts, tn, tree,
+                                            siblings=[len(a) > 4 and a[4] for a in alternatives])
         if k and not final and refit[1] > _orient_bar(alternatives[k - 1][2], edge, refit[0]):
             k = 0
         if k or chosen:

@@ -294,10 +294,14 @@ def _alternatives(reference: Rig, rc: "_RefCache") -> tuple:
     if key not in _ALTERNATIVES:
         icp = rc.icp_vertices
         _ALTERNATIVES.clear()
-        _ALTERNATIVES[key] = tuple((t.vertices[icp], vertex_normals(t.vertices, t.faces)[icp], t.iod,
-                                    functools.cache(functools.partial(make_template, t.vertices, t.faces,
-                                                                      t.fp_positions, t.iod)))
-                                   for t in templates[1:])
+        # The younger ones form a chain with their own face templates; the one-ethnicity ones are
+        # compared each from the lead placement (rigging.frame._pick_template's ``siblings``).
+        _ALTERNATIVES[key] = tuple(
+            (t.vertices[icp], vertex_normals(t.vertices, t.faces)[icp], t.iod,
+             None if sibling else functools.cache(functools.partial(make_template, t.vertices, t.faces,
+                                                                    t.fp_positions, t.iod)), sibling)
+            for t in templates[1:]
+            for sibling in [t.extras.get("registration_template", "").startswith("MakeHuman default human, ")])
     return _ALTERNATIVES[key]
 
 
@@ -307,7 +311,7 @@ def _ref_cache(ref: Rig, depth_fn, image_size) -> _RefCache:
     key = (id(ref), id(depth_fn), tuple(image_size))
     c = _CACHE.get(key)
     if c is None or c.ref is not ref:
-        if len(_CACHE) > 8:  # the templates of two methods and a few other references
+        if len(_CACHE) > 12:  # the templates of two methods and a few other references
             _CACHE.clear()
         c = _CACHE[key] = (_disk_ref_cache(ref, tuple(image_size)) if depth_fn is None
                            else _RefCache(ref, depth_fn, tuple(image_size)))
@@ -895,7 +899,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                   "wide_searches": int(finfo.get("wide_searches", 0)),
                   "turns_searched": int(finfo.get("turns_searched", 0)),
                   "template": ref.extras.get("registration_template", "the reference"),
-                  "template_residuals_iod": [round(float(x), 4) for x in finfo.get("template_residuals_iod", [])]},
+                  "template_residuals_iod": [round(float(x), 4) if np.isfinite(x) else None
+                                             for x in finfo.get("template_residuals_iod", [])]},
         "iod": float(iod / (sim.scale * axis_scales[0])),
         "face_vertices": int(len(idx)),
         "lip_vertices_swapped": int(n_lip),

@@ -38,7 +38,7 @@ CACHE_ENV = "EASYRIG_REFERENCE_CACHE"
 #: Bumped when the layout of the stored state changes.
 FORMAT = 2
 #: Cache files kept (the newest; several references or code versions side by side).
-KEEP_FILES = 8
+KEEP_FILES = 12
 _PREFIX = "refcache-"
 
 

@@ -40,8 +40,10 @@ TEMPLATE_PATH = REFERENCE_PATH.with_name("template.npz")
 
 
 #: The registration templates, by the name of their arrays in :data:`TEMPLATE_PATH`: the default
-#: human (25 years) first, then the same human at 11, 6 and 1 year (``tools/build_template.py``).
-TEMPLATE_NAMES = ("", "age11", "age6", "age1")
+#: human (25 years) first, then the same human at 11, 6 and 1 year, then of one ethnicity alone
+#: (:data:`ETHNIC_TEMPLATE_NAMES`; ``tools/build_template.py``).
+ETHNIC_TEMPLATE_NAMES = ("african", "asian", "caucasian")
+TEMPLATE_NAMES = ("", "age11", "age6", "age1", *ETHNIC_TEMPLATE_NAMES)
 
 
 def _template(name: str = "") -> Rig:
@@ -58,8 +60,11 @@ def _load_template(name: str) -> Rig:
         head = z["head_position" + sfx].astype(np.float64)
     tri = ref.faces[ref.fp_triangles]
     fp = np.einsum("fk,fkd->fd", ref.fp_barycentric, v[tri])
-    years = name.removeprefix("age")
-    what = "MakeHuman default human" + (f" at {years} year{'s' * (years != '1')}" if name else "")
+    if name in ETHNIC_TEMPLATE_NAMES:
+        what = f"MakeHuman default human, {name}"
+    else:
+        years = name.removeprefix("age")
+        what = "MakeHuman default human" + (f" at {years} year{'s' * (years != '1')}" if name else "")
     return Rig(vertices=v, faces=ref.faces, fp_positions=fp, head_position=head, joints=ref.joints,
                weights=ref.weights, fp_triangles=ref.fp_triangles, fp_barycentric=ref.fp_barycentric,
                vertex_ids=ref.vertex_ids, extras={**ref.extras, "registration_template": what})

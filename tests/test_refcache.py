@@ -94,11 +94,12 @@ def test_prepare_reference_stores_both_methods(tmp_path, monkeypatch):
     monkeypatch.setenv(refcache.CACHE_ENV, str(tmp_path))
     monkeypatch.setattr(P, "_CACHE", {})
     built = P.prepare_reference()
-    # The full method's registration templates (the default human and its younger ages), the
-    # paper method's one.
-    assert list(built)[:2] == ["full", "full (MakeHuman default human at 11 years)"] and len(built) == 5
+    # The full method's registration templates (the default human, its younger ages and its
+    # one-ethnicity versions), the paper method's one.
+    assert list(built)[:2] == ["full", "full (MakeHuman default human at 11 years)"] and len(built) == 8
+    assert "full (MakeHuman default human, asian)" in built
     assert set(built.values()) == {"built"} and built["paper"] == "built"
-    assert len(list(tmp_path.glob("refcache-*.pkl"))) == 5
+    assert len(list(tmp_path.glob("refcache-*.pkl"))) == 8
     monkeypatch.setattr(P, "_CACHE", {})
     assert set(P.prepare_reference().values()) == {"disk"}
 

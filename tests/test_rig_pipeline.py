@@ -173,6 +173,25 @@ def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, mon
     assert _err(r.rig.fp_positions, face.fp_true) > 0.045
 
 
+def test_a_face_of_one_ethnicity_is_registered_against_the_default_human_of_it(reference, monkeypatch):
+    """A face of one ethnicity alone (MakeHuman's asian slider at 1): the default human averages the
+    three, and the same human of its ethnicity fits it better (rigging.frame._pick_template's
+    ``siblings``): 1.88 -> 0.67 % on this face; on 60 fresh asian targets 3.02 -> 1.95 % at the
+    median."""
+    import rigging.frame as F
+    import rigging.pipeline as P
+    from tools.evalfaces import FIXTURE_UNITS, make_face
+
+    face = make_face(16333, reference, units=FIXTURE_UNITS, one_ethnicity="asian")
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["template"] == "MakeHuman default human, asian"
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.012
+    monkeypatch.setattr(F, "TEMPLATE_SIBLING_AXIS_MARGIN", 0.0)  # the one-ethnicity templates never taken
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["template"] == "MakeHuman default human"
+    assert _err(r.rig.fp_positions, face.fp_true) > 0.015
+
+
 @pytest.mark.parametrize("seed, variant, wide", [(12017, "shoulders/mm_moved", 3), (16281, "shoulders/mm_rotated", 0),
                                                  (16229, "body/cm_rotated", 3), (16277, "body/m_moved", 10)])
 def test_a_babys_bust_or_body_is_searched_for_with_a_template_of_its_age(reference, seed, variant, wide):

@@ -44,9 +44,17 @@ from tools.evalfaces import ETHNICITIES, age_macros, morphed_base
 AGE_TEMPLATES: dict[str, float] = {"age11": 0.1875, "age6": 0.09375, "age1": 0.0}
 
 
-def default_human_targets(age: float = 0.5) -> dict[str, float]:
+#: The one-ethnicity templates: the default human (25 years) with one of MakeHuman's ethnicities at
+#: full weight instead of the three at a third each (see the module docstring).
+ETHNIC_TEMPLATES: tuple[str, ...] = ETHNICITIES
+
+
+def default_human_targets(age: float = 0.5, ethnicity: str | None = None) -> dict[str, float]:
     """Target path -> weight of MakeHuman's default human (see the module docstring) at MakeHuman's
-    age slider value ``age`` (0.5: 25 years, the default)."""
+    age slider value ``age`` (0.5: 25 years, the default), of the three ethnicities at a third each
+    or of ``ethnicity`` alone."""
+    if ethnicity is not None and ethnicity not in ETHNICITIES:
+        raise ValueError(f"ethnicity must be one of {', '.join(ETHNICITIES)}; got {ethnicity!r}")
     w: dict[str, float] = {}
 
     def add(path: str, x: float) -> None:
@@ -56,14 +64,15 @@ def default_human_targets(age: float = 0.5) -> dict[str, float]:
     for a, wa in age_macros(age).items():
         for g in ("female", "male"):
             for e in ETHNICITIES:
-                add(f"targets/macrodetails/{e}-{g}-{a}.target.gz", 0.5 / len(ETHNICITIES) * wa)
+                share = 1.0 / len(ETHNICITIES) if ethnicity is None else float(e == ethnicity)
+                add(f"targets/macrodetails/{e}-{g}-{a}.target.gz", 0.5 * share * wa)
     # (The universal targets of average muscle and weight, the default's, are empty at every age.)
     return w
 
 
-def build(age: float = 0.5) -> dict:
+def build(age: float = 0.5, ethnicity: str | None = None) -> dict:
     ref = load_reference()
-    targets = default_human_targets(age)
+    targets = default_human_targets(age, ethnicity)
     v = morphed_base(targets)[ref.vertex_ids] * makehuman.HM08_TO_METRES
     # The head centre (the root joint's pivot) follows the morph by the affine map that best
     # carries the reference's vertices onto the template's.
@@ -110,7 +119,14 @@ def main() -> None:
                        f"targets_{name}": json.dumps(a["targets"])})
         print(f"{name} (age slider {age}): {a['moved_iod'][0]:.3f} IOD from the default human (median, "
               f"moved onto it), max {a['moved_iod'][1]:.3f}")
+    for name in ETHNIC_TEMPLATES:
+        a = aligned_to(build(ethnicity=name), t)
+        arrays.update({f"vertices_{name}": a["vertices"], f"head_position_{name}": a["head_position"],
+                       f"targets_{name}": json.dumps(a["targets"])})
+        print(f"{name}: {a['moved_iod'][0]:.3f} IOD from the default human (median, moved onto it), "
+              f"max {a['moved_iod'][1]:.3f}")
     np.savez_compressed(TEMPLATE_PATH, **arrays, ages=json.dumps(AGE_TEMPLATES),
+                        ethnicities=json.dumps(list(ETHNIC_TEMPLATES)),
                         credit="MakeHuman hm08 base mesh and macro targets, CC0 (makehumancommunity.org)")
     print(f"wrote {TEMPLATE_PATH}")
 

@@ -348,14 +348,15 @@ def age_macros(age: float) -> dict[str, float]:
 
 
 def random_shape(rng: np.random.Generator, *, shape_strength: float = 1.0,
-                 age: float | None = None) -> dict[str, float]:
+                 age: float | None = None, one_ethnicity: str | None = None) -> dict[str, float]:
     """Seeded random target weights: shape sliders, one pick per group of alternatives, macros.
 
     Macros follow MakeHuman's model: the ethnic-gender-age targets and the universal
     gender-age-muscle-weight targets each form a family whose weights sum to
     ``min(1, shape_strength)``. The age is random between 25 and 51 years (MakeHuman's age slider
     0.5 to 0.8), or ``age`` (the slider's value: :func:`age_macros`; the same seed gives the same
-    face otherwise).
+    face otherwise). The ethnicities are a random mix, or ``one_ethnicity`` alone (MakeHuman's
+    ethnic sliders at 1, 0, 0; the same face otherwise).
 
     Returns a mapping target path -> weight (the caller sums ``weight * target``).
     """
@@ -392,6 +393,10 @@ def random_shape(rng: np.random.Generator, *, shape_strength: float = 1.0,
     macro = min(1.0, shape_strength)
     if macro > 0:
         eth = rng.dirichlet(np.ones(len(ETHNICITIES)))
+        if one_ethnicity is not None:
+            if one_ethnicity not in ETHNICITIES:
+                raise ValueError(f"one_ethnicity must be one of {', '.join(ETHNICITIES)}; got {one_ethnicity!r}")
+            eth = np.array([float(e == one_ethnicity) for e in ETHNICITIES])
         male = rng.uniform(0, 1)
         old = rng.uniform(0, MAX_OLD)
         genders = {"female": 1 - male, "male": male}
@@ -446,7 +451,7 @@ def morphed_base(targets: dict[str, float]) -> np.ndarray:
 
 def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float = 1.0,
               ethnicity: str | None = None, units: Sequence[str] | None = None,
-              age: float | None = None) -> EvalFace:
+              age: float | None = None, one_ethnicity: str | None = None) -> EvalFace:
     """A random face with the reference's topology and exact ground truth, in reference metres.
 
     Parameters
@@ -466,6 +471,9 @@ def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float 
     age : float, optional
         MakeHuman's age slider value (0: 1 year, 0.1875: 11 years, 0.5: 25 years); default random
         between 25 and 51 years (:func:`random_shape`).
+    one_ethnicity : str, optional
+        The face of one ethnicity alone (``"african"``, ``"asian"``, ``"caucasian"``); default a
+        random mix (:func:`random_shape`).
 
     Returns
     -------
@@ -476,7 +484,7 @@ def make_face(seed: int, reference: Rig | None = None, *, shape_strength: float 
     if shape_strength < 0 or not np.isfinite(shape_strength):
         raise ValueError(f"shape_strength must be a finite number >= 0; got {shape_strength}")
     rng = np.random.default_rng([int(seed), 0xFACE])
-    targets = random_shape(rng, shape_strength=shape_strength, age=age)
+    targets = random_shape(rng, shape_strength=shape_strength, age=age, one_ethnicity=one_ethnicity)
     base = makehuman.base_mesh()
     n = len(base.vertices)
     morphed = morphed_base(targets)
@@ -852,17 +860,19 @@ def with_helpers(face: EvalFace, names: Sequence[str] = FACE_HELPERS) -> HelperP
 
 def eval_set(seeds: Iterable[int], variants: Iterable[str] = DEFAULT_VARIANTS, *,
              reference: Rig | None = None, shape_strength: float = 1.0,
-             units: Sequence[str] | None = None, age: float | None = None) -> Iterator[EvalFace]:
+             units: Sequence[str] | None = None, age: float | None = None,
+             one_ethnicity: str | None = None) -> Iterator[EvalFace]:
     """Every variant of one face per seed, lazily: face by face, variants in the given order.
 
-    ``"base/m"`` among ``variants`` yields the base face itself; ``age`` as :func:`make_face`'s.
+    ``"base/m"`` among ``variants`` yields the base face itself; ``age`` and ``one_ethnicity`` as
+    :func:`make_face`'s.
     """
     variants = tuple(variants)
     for v in variants:
         parse_variant(v)
     ref = default_reference() if reference is None else reference
     for seed in seeds:
-        face = make_face(seed, ref, shape_strength=shape_strength, units=units, age=age)
+        face = make_face(seed, ref, shape_strength=shape_strength, units=units, age=age, one_ethnicity=one_ethnicity)
         others = [v for v in variants if v != "base/m"]
         made = dict(zip(others, make_variants(face, seed=seed, variants=others)))
         for v in variants:
