@@ -570,7 +570,11 @@ TEMPLATE_MARGIN = 0.95
 #: 0.22-0.84.
 TEMPLATE_AXIS_MARGIN = 0.85
 #: ... and this for a one-ethnicity template (rigging.reference.ETHNIC_TEMPLATE_NAMES, the
-#: ``siblings`` of :func:`_pick_template`).
+#: ``siblings`` of :func:`_pick_template`), which differs from the default one less than a child's
+#: (0.017-0.029 IOD at the median against 0.027-0.097). Chosen on asian and african faces alone
+#: (seeds 16330-16335 x 6 variants): 0.85 -> 0.9 moved p90 3.64 -> 3.54 % and 3.88 -> 3.59 %, the
+#: medians the same; then measured on seeds 16320-16329 (the usual mix unchanged, 1.91 -> 1.92 %)
+#: and held out on 16340-16349.
 TEMPLATE_SIBLING_AXIS_MARGIN = 0.9
 
 

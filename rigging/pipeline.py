@@ -43,7 +43,7 @@ from rigging.landmarks import find_landmarks, source_steps
 from rigging.mesh import face_components, weld_map
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
 from rigging.refine import MeshWarp, adopt_patch_caches, face_submesh, mesh_nicp, patch_caches, smooth_warp
-from rigging.reference import registration_rig, registration_templates
+from rigging.reference import is_ethnic_template, registration_rig, registration_templates
 from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
 
 log = logging.getLogger(__name__)
@@ -301,7 +301,7 @@ def _alternatives(reference: Rig, rc: "_RefCache") -> tuple:
              None if sibling else functools.cache(functools.partial(make_template, t.vertices, t.faces,
                                                                     t.fp_positions, t.iod)), sibling)
             for t in templates[1:]
-            for sibling in [t.extras.get("registration_template", "").startswith("MakeHuman default human, ")])
+            for sibling in [is_ethnic_template(t)])
     return _ALTERNATIVES[key]
 
 

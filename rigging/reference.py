@@ -96,6 +96,12 @@ def registration_templates(rig: Rig) -> tuple[Rig, ...]:
     return tuple(_template(n) for n in TEMPLATE_NAMES) if is_builtin(rig) else (rig,)
 
 
+def is_ethnic_template(rig: Rig) -> bool:
+    """Whether ``rig`` is one of the built-in reference's one-ethnicity registration rigs
+    (:data:`ETHNIC_TEMPLATE_NAMES`)."""
+    return any(rig is _template(n) for n in ETHNIC_TEMPLATE_NAMES)
+
+
 def is_registration_template(rig: Rig) -> bool:
     """Whether ``rig`` is one of the built-in reference's registration rigs (:func:`registration_templates`)."""
     return any(rig is _template(n) for n in TEMPLATE_NAMES)

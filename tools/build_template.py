@@ -27,6 +27,13 @@ cranium, the nose and jaw are small; registered
 against the adult, 1-year-olds rigged at 5.6 % of the IOD (median FP error over 6 faces, max
 10.3 %) and 6-year-olds at 2.8 %, against 2.3 % and 1.9 % against a template of their own age.
 ``rigging.frame.align_to_reference`` picks the template whose surface the target fits best.
+
+Ethnicities. The default human mixes MakeHuman's three ethnicities at a third each; a face of one
+ethnicity alone (its slider at 1) differs from it by a little, each in its own way (a flatter nose
+bridge, fuller lips): registered against the mix, 60 asian targets rigged at 3.02 % of the IOD
+(median), against 1.92 % with the asian default human forced. The same default human of each
+ethnicity alone is stored too (:data:`ETHNIC_TEMPLATES`), and compared with the default one from
+the same placement (``rigging.frame._pick_template``'s siblings).
 """
 from __future__ import annotations
 
