@@ -274,7 +274,7 @@ def speed_table(ref, seed: int) -> None:
 
 
 def main(argv=None) -> int:
-    from tools.evalfaces import FIXTURE_UNITS, QUICK_VARIANTS, default_reference, eval_set
+    from tools.evalfaces import ETHNICITIES, FIXTURE_UNITS, QUICK_VARIANTS, default_reference, eval_set
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--faces", type=int, default=40)
@@ -293,7 +293,7 @@ def main(argv=None) -> int:
     ap.add_argument("--age", type=age_slider, default=None,
                     help="every face at this MakeHuman age slider value (0: 1 year, 0.09375: 6 years, 0.1875: "
                          "11 years, 0.5: 25 years, 1: 90 years); default random, 25 to 51 years")
-    ap.add_argument("--ethnicity", choices=("african", "asian", "caucasian"), default=None,
+    ap.add_argument("--ethnicity", choices=ETHNICITIES, default=None,
                     help="every face of this one ethnicity (MakeHuman's ethnic sliders at 1, 0, 0); default a "
                          "random mix")
     ap.add_argument("--all-units", action=argparse.BooleanOptionalAction, default=True,

@@ -593,19 +593,22 @@ def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray
     template is not in the chain but fitted from the default one's fit (the one-ethnicity ones,
     which differ from it a little each in its own way); a template the chain stopped before is not
     compared (residual inf)."""
+    def sibling(k: int) -> bool:
+        return bool(k and k - 1 < len(siblings) and siblings[k - 1])
+
     compared, fits = [], []
     start, chain = lead[0], True
     for k, (p, n, unit) in enumerate(templates):
-        sibling = bool(k and k - 1 < len(siblings) and siblings[k - 1])
-        if k and not sibling and not chain:
+        if k and not sibling(k) and not chain:
             compared.append(np.inf)
             fits.append(None)
             continue
-        sim, res = refine_similarity(p[pick], pts, fits[0][0] if sibling else start, iterations=TEMPLATE_ITERATIONS,
-                                     tree=tree, ref_normals=None if n is None else n[pick], target_normals=tn)
+        sim, res = refine_similarity(p[pick], pts, fits[0][0] if sibling(k) else start,
+                                     iterations=TEMPLATE_ITERATIONS, tree=tree,
+                                     ref_normals=None if n is None else n[pick], target_normals=tn)
         compared.append(res / unit)
         fits.append((sim, res, lead[2]))
-        if sibling:
+        if sibling(k):
             continue
         if k and compared[-1] >= min(compared[:-1]):
             chain = False
@@ -618,8 +621,7 @@ def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray
     axis = [fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T, iterations=AXIS_RANK_ITERATIONS)[3] / unit
             for (p, n, unit), (sim, _, _) in ((templates[0], fits[0]), (templates[k], fits[k]))]
     compared += axis
-    sibling = k - 1 < len(siblings) and siblings[k - 1]
-    if axis[1] < (TEMPLATE_SIBLING_AXIS_MARGIN if sibling else TEMPLATE_AXIS_MARGIN) * axis[0]:
+    if axis[1] < (TEMPLATE_SIBLING_AXIS_MARGIN if sibling(k) else TEMPLATE_AXIS_MARGIN) * axis[0]:
         return k, compared, fits[k]
     return 0, compared, fits[0]
 
@@ -708,11 +710,26 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         yaws = 3
     if best_residual() > RETRY_RESIDUAL_IOD * unit:
         fit([p for per_yaw in cands for p in per_yaw[CANDIDATES:]])
-    # Templates of other proportions (a child's face): compared from the best placement where it
-    # fits the default one poorly (_pick_template); the chosen one's samples are fitted from then on
-    # (the NCC placements still come from the default one's depth template: a coarse match).
+    # Templates of other proportions (a child's face, one ethnicity alone): compared from the best
+    # placement where it fits the default one poorly (_pick_template); the chosen one's samples are
+    # fitted from then on (the NCC placements come from the default one's depth template, but in
+    # younger_search below).
     default = (ref_points, ref_normals, unit)
     chosen, compared = 0, []
+
+    def resolved() -> Sequence[tuple]:
+        nonlocal alternatives
+        if callable(alternatives):
+            alternatives = alternatives()
+        return alternatives
+
+    def take(k: int, fits: list) -> None:
+        # Template k (0: the default one) is fitted from now on, from the placements ``fits``.
+        nonlocal chosen, ref_points, ref_normals, unit, sub, subn, fitted
+        chosen = k
+        ref_points, ref_normals, unit = alternatives[k - 1][:3] if k else default
+        sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
+        fitted = fits
 
     def choose(lead: tuple, final: bool = False) -> None:
         # The templates compared from the placement ``lead``; the one chosen is fitted from then on.
@@ -720,22 +737,15 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         # as a face that needs no search (the orientation bar): on a wrong placement (a body's
         # chest, the back of a head) a younger, flatter face may fit less badly than the default
         # one, and the search must go on with the default one.
-        nonlocal alternatives, chosen, compared, ref_points, ref_normals, unit, sub, subn, fitted
-        if not (alternatives and with_rotation):
-            return
-        if callable(alternatives):
-            alternatives = alternatives()
-        if not alternatives:
+        nonlocal compared
+        if not (alternatives and with_rotation and resolved()):
             return
         k, compared, refit = _pick_template(lead, [default, *(a[:3] for a in alternatives)], pick, pts, tn, tree,
                                             siblings=[len(a) > 4 and a[4] for a in alternatives])
         if k and not final and refit[1] > _orient_bar(alternatives[k - 1][2], edge, refit[0]):
             k = 0
         if k or chosen:
-            chosen = k
-            ref_points, ref_normals, unit = alternatives[k - 1][:3] if k else default
-            sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
-            fitted = [refit]
+            take(k, [refit])
 
     edge = median_edge_length(vertices, faces)
     if fitted and best_residual() > TEMPLATE_GATE_IOD * unit:
@@ -771,6 +781,10 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
 
     young_fits: list = []  # (similarity, residual, score, template index) of younger_search
 
+    def best_young() -> tuple | None:
+        # The best of younger_search's fits, each over its template's IOD.
+        return min(young_fits, key=lambda c: c[1] / alternatives[c[3] - 1][2], default=None)
+
     def younger_search(pixels: int) -> None:
         # The default face's depth template may find no placement of a child's face that its ICP
         # can recover (a 1-year-old's face in its whole body or bust: eyes lower on a larger
@@ -783,12 +797,10 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         # placement on a small part of a coarse mesh (a hand) may clear the bar, which grows with
         # the edge length it places (seed16229's body: 0.0100 against 0.0101 at five times the
         # face's scale), but it fits worse than the face.
-        nonlocal alternatives, chosen, ref_points, ref_normals, unit, sub, subn, fitted, bar, wide_bar
-        if callable(alternatives):
-            alternatives = alternatives()
+        nonlocal bar, wide_bar
         if not (pixels and with_rotation):
             return
-        for k, alt in enumerate(alternatives, 1):
+        for k, alt in enumerate(resolved(), 1):
             if len(alt) < 4 or alt[3] is None:
                 continue
             p, n = alt[0], alt[1]
@@ -797,12 +809,9 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             young_fits.extend((*refine_similarity(p[pick], pts, init, iterations=FIT_ITERATIONS, with_rotation=True,
                                                   tree=tree, ref_normals=ksubn, target_normals=tn), score, k)
                               for score, init in placements(0.0, pixels, face=face)[:CANDIDATES])
-        lead = min(young_fits, key=lambda c: c[1] / alternatives[c[3] - 1][2], default=None)
+        lead = best_young()
         if lead is not None and lead[1] <= _orient_bar(alternatives[lead[3] - 1][2], edge, lead[0]):
-            chosen = lead[3]
-            ref_points, ref_normals, unit = alternatives[chosen - 1][:3]
-            sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
-            fitted = [c[:3] for c in young_fits if c[3] == chosen]
+            take(lead[3], [c[:3] for c in young_fits if c[3] == lead[3]])
             bar = _orient_bar(unit, edge, lead[0])  # the bars in the chosen template's unit
             wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * unit, bar)
 
@@ -872,15 +881,12 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         # is taken where it fits better than the best placement (upright, better than a turned one
         # by TURNED_MARGIN, as best_fit()). A 1-year-old's body (seed16284) fits its face no
         # template better than 0.04 IOD, and the back of its head at 0.057.
-        lead = min(young_fits, key=lambda c: c[1] / alternatives[c[3] - 1][2])
+        lead = best_young()
         k = lead[3]
         mine, best = lead[1] / alternatives[k - 1][2], best_fit()
         turned_best = rotation_angle_deg(best[0].rotation) > UPRIGHT_DEG >= rotation_angle_deg(lead[0].rotation)
         if mine < best[1] / unit * (1.0 / TURNED_MARGIN if turned_best else 1.0):
-            chosen = k
-            ref_points, ref_normals, unit = alternatives[k - 1][:3]
-            sub, subn = ref_points[pick], None if ref_normals is None else ref_normals[pick]
-            fitted = [c[:3] for c in young_fits if c[3] == k]
+            take(k, [c[:3] for c in young_fits if c[3] == k])
     if (turns or wide or young_fits) and fitted and (chosen or best_residual() > TEMPLATE_GATE_IOD * unit):
         # Compared again on the placement the search found (the first comparison may have been
         # on a wrong one).

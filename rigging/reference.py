@@ -90,8 +90,9 @@ def registration_rig(rig: Rig) -> Rig:
 
 def registration_templates(rig: Rig) -> tuple[Rig, ...]:
     """The rigs a target may be registered against: for the built-in reference, its registration
-    rig (:func:`registration_rig`) and the same at the younger ages of :data:`TEMPLATE_NAMES` (same
-    triangles, FP anchors and weights); any other reference alone. Shared objects, as
+    rig (:func:`registration_rig`) and the same at the younger ages and of one ethnicity alone, in
+    the order of :data:`TEMPLATE_NAMES` (same triangles, FP anchors and weights); any other
+    reference alone. Shared objects, as
     :func:`registration_rig`'s."""
     return tuple(_template(n) for n in TEMPLATE_NAMES) if is_builtin(rig) else (rig,)
 

@@ -120,17 +120,13 @@ def main() -> None:
     arrays = {"vertices": t["vertices"], "head_position": t["head_position"], "targets": json.dumps(t["targets"])}
     print(f"default human: {len(t['vertices'])} vertices, moved from the base mesh by median "
           f"{t['moved_iod'][0]:.3f}, max {t['moved_iod'][1]:.3f} IOD")
-    for name, age in AGE_TEMPLATES.items():
-        a = aligned_to(build(age), t)
+    others = [(f"{name} (age slider {age})", name, {"age": age}) for name, age in AGE_TEMPLATES.items()]
+    others += [(name, name, {"ethnicity": name}) for name in ETHNIC_TEMPLATES]
+    for label, name, how in others:
+        a = aligned_to(build(**how), t)
         arrays.update({f"vertices_{name}": a["vertices"], f"head_position_{name}": a["head_position"],
                        f"targets_{name}": json.dumps(a["targets"])})
-        print(f"{name} (age slider {age}): {a['moved_iod'][0]:.3f} IOD from the default human (median, "
-              f"moved onto it), max {a['moved_iod'][1]:.3f}")
-    for name in ETHNIC_TEMPLATES:
-        a = aligned_to(build(ethnicity=name), t)
-        arrays.update({f"vertices_{name}": a["vertices"], f"head_position_{name}": a["head_position"],
-                       f"targets_{name}": json.dumps(a["targets"])})
-        print(f"{name}: {a['moved_iod'][0]:.3f} IOD from the default human (median, moved onto it), "
+        print(f"{label}: {a['moved_iod'][0]:.3f} IOD from the default human (median, moved onto it), "
               f"max {a['moved_iod'][1]:.3f}")
     np.savez_compressed(TEMPLATE_PATH, **arrays, ages=json.dumps(AGE_TEMPLATES),
                         ethnicities=json.dumps(list(ETHNIC_TEMPLATES)),
