@@ -60,6 +60,14 @@ CREASE_TIE = 0.8
 #: targets (seeds 11010-11039 x base, decimated, re-tessellated, face mask): every true lip line is
 #: at least 0.25 deep this way; 67 of the 86 other creases (nose bases, chin edges) are not above 0.
 STEP_SIDE_SHARE = 0.0
+#: A step whose deepest row lies more than this share of :data:`CREASE_DEPTH_IOD` behind the
+#: nearer of its sides (a drop, not a lip over the other) is no lip line at all: a chin's lower
+#: edge over the neck (seed16688/base, an old asian face with a short, weak-chinned lower face: its
+#: lip crease too shallow to follow, the mouth moved 0.23 IOD down onto the chin's edge, FP error
+#: 13.9 %). Measured on 285 fresh targets (seeds 16500-16600, 11 kinds of mesh, one ethnicity
+#: alone for 125): the 287 candidates at the true lip line lay at -0.74 or above, 7 of the 214
+#: others (chin edges, nose bases) below -1.5.
+STEP_MIN_SIDES = -1.5
 #: A crease needs skin within this distance above it and below it (an open slit's lips); else it is a
 #: border of the mesh (:func:`crease_strength`).
 CREASE_REACH_IOD = 0.1
@@ -90,6 +98,11 @@ CREASE_GAP_PX = 3
 #: to where it is strong again; its ends are still where it fades below the full depth.
 WEAK_SHARE = 0.5
 WEAK_BRIDGE_IOD = 0.1
+#: Where no crease or step crosses the midline at :data:`CREASE_DEPTH_IOD`, the lip line is one at
+#: this share of that depth (a crease before a step, as at full depth), if it is
+#: :data:`CONFIDENT_WIDTH_IOD` wide (thin lips pressed together: seed16688/base's lip line, the
+#: upper lip a little in front of the lower, was 0.6-0.77 deep over its middle).
+WEAK_LINE_SHARE = 0.5
 #: The corner's depth: the deepest surface within this many pixels (about 1 mm) of the crease's
 #: end (the true corner lies in the commissure, behind the surface seen from the front) ...
 CORNER_WINDOW_PX = 3
@@ -219,6 +232,7 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     lines = _column_creases(img, s, iod, mid_xy, jm)
     if info is not None:
         info["candidates"] = [(img.xy(c[4], jm)[1], c[0] * PIXEL_IOD, c[5]) for c in lines]
+    lines = [c for c in lines if c[3] or c[5] >= STEP_MIN_SIDES]
     creases = [c for c in lines if c[3]]
     beside = _beside_midline(img, s, iod, mid_xy, jm, creases)
     if beside is not None:
@@ -230,7 +244,17 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
         if info is not None and line is beside:
             info["joined"] = True
         return line
-    return _pick_crease(lines, info) if lines else None
+    if lines:
+        return _pick_crease(lines, info)
+    # No crease or step at full depth crosses the midline: a shallow one as wide as a mouth is the
+    # lip line (WEAK_LINE_SHARE).
+    weak = [c for c in _column_creases(img, s / WEAK_LINE_SHARE, iod, mid_xy, jm)
+            if (c[3] or c[5] >= STEP_MIN_SIDES) and c[0] * PIXEL_IOD >= CONFIDENT_WIDTH_IOD]
+    if not weak:
+        return None
+    if info is not None:
+        info["weak"] = True
+    return _pick_crease(weak, info)
 
 
 def _beside_midline(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, jm: int, traced: list

@@ -153,6 +153,34 @@ def test_step_below_the_mouth_is_not_the_lip_line(hole):
             assert mid < -0.08 * IOD, mid
 
 
+@pytest.mark.parametrize("weak_share, drop_sides, on_line", [(F.WEAK_LINE_SHARE, F.STEP_MIN_SIDES, True),
+                                                               (1.0, -np.inf, False)])
+def test_a_shallow_lip_line_wins_over_a_drop_to_the_neck(monkeypatch, weak_share, drop_sides, on_line):
+    """Thin lips pressed together: the lip line is only 0.75 of the crease depth deep all along, and
+    below the mouth the surface drops 0.15 IOD and recedes to the neck (a short chin), where the
+    warp put the mouth nearer. A drop that deep is no lip line (:data:`STEP_MIN_SIDES`) and the shallow crease
+    is (:data:`WEAK_LINE_SHARE`): the mouth moves up onto it. Both rules off (the code before
+    them), the mouth moves down onto the chin's edge (seed16688/base: FP error 13.9 %)."""
+    monkeypatch.setattr(F, "WEAK_LINE_SHARE", weak_share)
+    monkeypatch.setattr(F, "STEP_MIN_SIDES", drop_sides)
+    v, f = _slit_mesh(weak=(-1.0, 1.0))
+    # The chin's edge at y = -0.12, the neck's underside below it receding steeply.
+    v[:, 2] -= 0.15 / (1.0 + np.exp((v[:, 1] + 0.12) / 0.002)) + 2.0 * np.maximum(-0.12 - v[:, 1], 0.0)
+    fp = _fps_near(v, f, np.random.default_rng(6))
+    mouth = [fp_index(n) for n in F.MOUTH_FPS]
+    fp[mouth, 1] -= 0.08 * IOD
+    fp = SurfaceLocator(v, f).query(fp)[0]
+    new, found = F.lock_features(v, f, fp, IOD)
+    mid = new[fp_index("lip_upper_mid"), 1]
+    if on_line:
+        assert found["lip_upper_mid"] and abs(mid - 0.02) < 0.05 * IOD, mid
+        for name, sgn in (("mouth_corner_l", 1.0), ("mouth_corner_r", -1.0)):
+            p = new[fp_index(name)]
+            assert abs(p[0] - sgn * HALF_MOUTH) < 0.02 * IOD and abs(p[1]) < 0.01 * IOD, (name, p)
+    else:
+        assert mid < -0.08 * IOD, mid
+
+
 def test_lip_line_goes_on_through_a_weak_stretch():
     """The crease is too shallow for 0.06 IOD on the left (a coarse mesh's lip line between its
     vertices): it is followed through, and the left corner is still the crease's true end."""
