@@ -447,10 +447,20 @@ class _InverseScaledFrame:
 AXIS_SCALE_RANGE = (0.75, 1.35)
 #: ... and its iterations stop when no scale changes by more than this (relative).
 AXIS_FIT_TOL = 1e-4
+#: The per-axis fit is a local one: from the similarity it may stop at a compromise where a face's
+#: height differs much from the reference's for its width (seed16688/base, an old asian face, short
+#: and wide: from the similarity 1.02 along y, residual 0.0187 IOD; from 1.3, 1.32 and 0.0138; FP
+#: error 8.9 -> 1.4 %). The frame's fit is also run from these scales (x, y, z), on
+#: AXIS_START_SAMPLES of the reference's samples, and the best of them is fitted on all of them
+#: where both residuals are under AXIS_START_MARGIN of the fit from the similarity's.
+AXIS_STARTS = ((1.0, 1.15, 1.0), (1.0, 1.3, 1.0), (1.0, 0.87, 1.0))
+AXIS_START_SAMPLES = 300
+AXIS_START_MARGIN = 0.95
 
 
 def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray, normals: np.ndarray, *,
-                    iterations: int = 40, keep: float = 0.8) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+                    iterations: int = 40, keep: float = 0.8, starts: Sequence[Sequence[float]] = ()
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Trimmed ICP of a rotation, then a scale and a shift along each axis:
     ``ref_points ~ scales * (points @ rotation.T) + shift`` (the target's surface samples
     ``points``, in the reference frame after the similarity; pairs whose normals disagree dropped,
@@ -462,11 +472,43 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
     face mask reached 0.95, 0.90 and 0.85 down after 10, 20 and 40 iterations); faces of ordinary
     proportions stop after a few (:data:`AXIS_FIT_TOL`).
 
+    ``starts``: scales (x, y, z) to fit from too (about the centre of the pairs at the start), as
+    well as from the similarity (ones); the best fit of all is returned (:data:`AXIS_STARTS`).
+
     Returns (rotation (3, 3), scales (3,), shift (3,), residual: the last iteration's mean kept
     pair distance, times one plus the share of pairs dropped for their normals, as
     :func:`refine_similarity`'s)."""
     tree = KDTree(points)
-    rot, d, t = np.eye(3), np.ones(3), np.zeros(3)
+    best = _axis_icp(tree, ref_points, ref_normals, points, normals, np.ones(3), np.zeros(3), iterations, keep)
+    if not len(starts):
+        return best
+
+    def shift(p: np.ndarray, d: np.ndarray) -> np.ndarray:
+        # scales d about the centre of the pairs as they are
+        _, j = tree.query(p)
+        return p.mean(0) - d * points[j].mean(0)
+
+    # The starts are compared on a subsample (a fit from one takes as many iterations as the first),
+    # the best one fitted on all the samples where it fits better.
+    starts = np.asarray(starts, dtype=np.float64)
+    pick = np.random.default_rng(0).choice(len(ref_points), min(AXIS_START_SAMPLES, len(ref_points)), replace=False)
+    sp, sn = ref_points[pick], ref_normals[pick]
+    first = _axis_icp(tree, sp, sn, points, normals, np.ones(3), np.zeros(3), iterations, keep)[3]
+    res = [_axis_icp(tree, sp, sn, points, normals, d, shift(sp, d), iterations, keep)[3] for d in starts]
+    k = int(np.argmin(res))
+    if res[k] < AXIS_START_MARGIN * first:
+        d = starts[k]
+        fit = _axis_icp(tree, ref_points, ref_normals, points, normals, d, shift(ref_points, d), iterations, keep)
+        if fit[3] < AXIS_START_MARGIN * best[3]:
+            best = fit
+    return best
+
+
+def _axis_icp(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray,
+              normals: np.ndarray, d: np.ndarray, t: np.ndarray, iterations: int, keep: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """:func:`fit_axis_scales` from scales ``d`` and shift ``t`` (``tree``: over ``points``)."""
+    rot = np.eye(3)
     res = np.inf
     lo, hi = AXIS_SCALE_RANGE
     for it in range(iterations):

@@ -33,7 +33,7 @@ from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.eyes import find_eye_rims, rim_anchors
 from rigging.features import lock_features, reference_line_offset
-from rigging.frame import (FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds,
+from rigging.frame import (AXIS_STARTS, FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds,
                            make_template, scale_templates)
 from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
                               loop_perimeter, median_edge_length, orient_consistently, surface_samples,
@@ -677,7 +677,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         used_f = used_vertices(fs, len(v_in))
         # The normals turned with the similarity (its scale is uniform).
         turn, axis_scales, shift, axis_res = fit_axis_scales(ref.vertices[rc.icp_vertices], rc.normals[rc.icp_vertices],
-                                                             vs[used_f], vn_in[used_f] @ sim.rotation.T)
+                                                             vs[used_f], vn_in[used_f] @ sim.rotation.T,
+                                                             starts=AXIS_STARTS)
         sim = Similarity(sim.scale, turn @ sim.rotation, turn @ sim.translation)
         frame = ScaledFrame(sim, axis_scales, shift)
         if np.isfinite(axis_res) and not FRAME_POLISH_WITH_AXES:

@@ -192,6 +192,23 @@ def test_a_face_of_one_ethnicity_is_registered_against_the_default_human_of_it(r
     assert _err(r.rig.fp_positions, face.fp_true) > 0.015
 
 
+def test_a_short_wide_face_is_fitted_its_proportions_from_more_than_one_start(reference, monkeypatch):
+    """An old asian face, short and wide (seed16688): the per-axis fit from the similarity stops at
+    1.02 along y (residual 0.0187 IOD), the whole mouth 0.16 IOD low; from the start at 1.3 it finds
+    1.32 (0.0138 IOD) and the FPs land where they belong (rigging.frame.AXIS_STARTS): 8.9 -> 1.4 %."""
+    import rigging.pipeline as P
+    from tools.evalfaces import FIXTURE_UNITS, make_face
+
+    face = make_face(16688, reference, units=FIXTURE_UNITS, one_ethnicity="asian")
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["axis_scales"][1] > 1.2
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.025
+    monkeypatch.setattr(P, "AXIS_STARTS", ())  # from the similarity alone
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["axis_scales"][1] < 1.1
+    assert _err(r.rig.fp_positions, face.fp_true) > 0.06
+
+
 @pytest.mark.parametrize("seed, variant, wide", [(12017, "shoulders/mm_moved", 3), (16281, "shoulders/mm_rotated", 0),
                                                  (16229, "body/cm_rotated", 3), (16277, "body/m_moved", 10)])
 def test_a_babys_bust_or_body_is_searched_for_with_a_template_of_its_age(reference, seed, variant, wide):
