@@ -95,9 +95,13 @@ CREASE_STEP_PX = 2
 CREASE_GAP_PX = 3
 #: A coarse mesh's lip line fades between its vertices for longer than that: the crease goes on where
 #: a weak valley (at least this share of :data:`CREASE_DEPTH_IOD`) leads, within this length (IOD),
-#: to where it is strong again; its ends are still where it fades below the full depth.
+#: to where it is strong again; its ends are still where it fades below the full depth. 0.1 IOD
+#: measured too short on decimated faces (seed16731/decimated_2k, seed16327/decimated_2k: their lip
+#: lines weak for 0.14 IOD on one side, only 0.18 IOD of them was followed, and the nose's base, 0.4
+#: IOD wide, was taken for the lip line: FP error 11.1 and 9.8 %, with 0.2 IOD 1.9 and 3.2 %; 600
+#: other fresh targets unchanged but one, by 0.2 %).
 WEAK_SHARE = 0.5
-WEAK_BRIDGE_IOD = 0.1
+WEAK_BRIDGE_IOD = 0.2
 #: Where no crease or step crosses the midline at :data:`CREASE_DEPTH_IOD`, the lip line is one at
 #: this share of that depth (a crease before a step, as at full depth), if it is
 #: :data:`CONFIDENT_WIDTH_IOD` wide (thin lips pressed together: seed16688/base's lip line, the

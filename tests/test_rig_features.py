@@ -181,10 +181,12 @@ def test_a_shallow_lip_line_wins_over_a_drop_to_the_neck(monkeypatch, weak_share
         assert mid < -0.08 * IOD, mid
 
 
-def test_lip_line_goes_on_through_a_weak_stretch():
-    """The crease is too shallow for 0.06 IOD on the left (a coarse mesh's lip line between its
-    vertices): it is followed through, and the left corner is still the crease's true end."""
-    v, f = _slit_mesh(weak=(0.05, 0.11))
+@pytest.mark.parametrize("weak", [(0.05, 0.11), (0.03, 0.18)])
+def test_lip_line_goes_on_through_a_weak_stretch(weak):
+    """The crease is too shallow for 0.06 or 0.15 IOD on the left (a coarse mesh's lip line between
+    its vertices: seed16731/decimated_2k's for 0.14): it is followed through, and the left corner is
+    still the crease's true end."""
+    v, f = _slit_mesh(weak=weak)
     fp = _fps_near(v, f, np.random.default_rng(3))
     new, found = F.lock_features(v, f, fp, IOD)
     assert found["mouth_corner_l"] and found["mouth_corner_r"]
