@@ -473,7 +473,9 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
     proportions stop after a few (:data:`AXIS_FIT_TOL`).
 
     ``starts``: scales (x, y, z) to fit from too (about the centre of the pairs at the start), as
-    well as from the similarity (ones); the best fit of all is returned (:data:`AXIS_STARTS`).
+    well as from the similarity (ones): compared on :data:`AXIS_START_SAMPLES` of ``ref_points``,
+    the best one refitted on all of them and returned where it fits better by
+    :data:`AXIS_START_MARGIN` (:data:`AXIS_STARTS`).
 
     Returns (rotation (3, 3), scales (3,), shift (3,), residual: the last iteration's mean kept
     pair distance, times one plus the share of pairs dropped for their normals, as

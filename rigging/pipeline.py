@@ -33,8 +33,8 @@ from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.eyes import find_eye_rims, rim_anchors
 from rigging.features import lock_features, reference_line_offset
-from rigging.frame import (AXIS_STARTS, FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales, frontal_view_bounds,
-                           make_template, scale_templates)
+from rigging.frame import (AXIS_STARTS, FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales,
+                           frontal_view_bounds, make_template, scale_templates)
 from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
                               loop_perimeter, median_edge_length, orient_consistently, surface_samples,
                               used_vertices, vertex_normals)
