@@ -456,6 +456,10 @@ AXIS_FIT_TOL = 1e-4
 AXIS_STARTS = ((1.0, 1.15, 1.0), (1.0, 1.3, 1.0), (1.0, 0.87, 1.0))
 AXIS_START_SAMPLES = 300
 AXIS_START_MARGIN = 0.95
+#: A start still fitting this much worse than the similarity's fit after this many iterations is
+#: given up (it goes back to that fit's minimum, slowly: 1.15-1.55 x after 12 on faces of ordinary
+#: proportions; the starts that won, 0.94-1.01 x).
+AXIS_START_GIVE_UP = (12, 1.2)
 
 
 def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray, normals: np.ndarray, *,
@@ -496,7 +500,8 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
     pick = np.random.default_rng(0).choice(len(ref_points), min(AXIS_START_SAMPLES, len(ref_points)), replace=False)
     sp, sn = ref_points[pick], ref_normals[pick]
     first = _axis_icp(tree, sp, sn, points, normals, np.ones(3), np.zeros(3), iterations, keep)[3]
-    res = [_axis_icp(tree, sp, sn, points, normals, d, shift(sp, d), iterations, keep)[3] for d in starts]
+    res = [_axis_icp(tree, sp, sn, points, normals, d, shift(sp, d), iterations, keep,
+                     give_up=(AXIS_START_GIVE_UP[0], AXIS_START_GIVE_UP[1] * first))[3] for d in starts]
     k = int(np.argmin(res))
     if res[k] < AXIS_START_MARGIN * first:
         d = starts[k]
@@ -507,13 +512,17 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
 
 
 def _axis_icp(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray,
-              normals: np.ndarray, d: np.ndarray, t: np.ndarray, iterations: int, keep: float
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """:func:`fit_axis_scales` from scales ``d`` and shift ``t`` (``tree``: over ``points``)."""
+              normals: np.ndarray, d: np.ndarray, t: np.ndarray, iterations: int, keep: float,
+              give_up: tuple[int, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """:func:`fit_axis_scales` from scales ``d`` and shift ``t`` (``tree``: over ``points``);
+    ``give_up`` (iteration, residual): the fit stops there, its residual inf, if it is still over
+    that residual."""
     rot = np.eye(3)
     res = np.inf
     lo, hi = AXIS_SCALE_RANGE
     for it in range(iterations):
+        if give_up is not None and it == give_up[0] and res > give_up[1]:
+            return rot, d, t, np.inf
         # Reference samples in the points' frame: undo the shift, the scales and the rotation.
         dist, j = tree.query(((ref_points - t) / d) @ rot)
         ok = ((ref_normals * d) @ rot * normals[j]).sum(1) > MIN_NORMAL_COS * np.linalg.norm(ref_normals * d, axis=1)
