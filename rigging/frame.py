@@ -452,7 +452,8 @@ AXIS_FIT_TOL = 1e-4
 #: and wide: from the similarity 1.02 along y, residual 0.0187 IOD; from 1.3, 1.32 and 0.0138; FP
 #: error 8.9 -> 1.4 %). The frame's fit is also run from these scales (x, y, z), on
 #: AXIS_START_SAMPLES of the reference's samples, and the best of them is fitted on all of them
-#: where both residuals are under AXIS_START_MARGIN of the fit from the similarity's.
+#: where both residuals are under AXIS_START_MARGIN of the fit from the similarity's (about 25-35
+#: ms at 12k triangles, the first fit 20-50).
 AXIS_STARTS = ((1.0, 1.15, 1.0), (1.0, 1.3, 1.0), (1.0, 0.87, 1.0))
 AXIS_START_SAMPLES = 300
 AXIS_START_MARGIN = 0.95
@@ -460,6 +461,8 @@ AXIS_START_MARGIN = 0.95
 #: given up (it goes back to that fit's minimum, slowly: 1.15-1.55 x after 12 on faces of ordinary
 #: proportions; the starts that won, 0.94-1.01 x).
 AXIS_START_GIVE_UP = (12, 1.2)
+#: ... and one whose scales end within this of the first fit's is in its minimum (not refitted).
+AXIS_START_SAME = 0.05
 
 
 def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray, normals: np.ndarray, *,
@@ -477,9 +480,11 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
     proportions stop after a few (:data:`AXIS_FIT_TOL`).
 
     ``starts``: scales (x, y, z) to fit from too (about the centre of the pairs at the start), as
-    well as from the similarity (ones): compared on :data:`AXIS_START_SAMPLES` of ``ref_points``,
-    the best one refitted on all of them and returned where it fits better by
-    :data:`AXIS_START_MARGIN` (:data:`AXIS_STARTS`).
+    well as from the similarity (ones): each fitted on :data:`AXIS_START_SAMPLES` of
+    ``ref_points`` (given up as :data:`AXIS_START_GIVE_UP` says), the best compared with the first
+    fit's residual on them and, where it fits better by :data:`AXIS_START_MARGIN` and ends away
+    from the first fit's scales (:data:`AXIS_START_SAME`), refitted on all of them and returned
+    where it fits better there by that margin too (:data:`AXIS_STARTS`).
 
     Returns (rotation (3, 3), scales (3,), shift (3,), residual: the last iteration's mean kept
     pair distance, times one plus the share of pairs dropped for their normals, as
@@ -499,16 +504,28 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
     starts = np.asarray(starts, dtype=np.float64)
     pick = np.random.default_rng(0).choice(len(ref_points), min(AXIS_START_SAMPLES, len(ref_points)), replace=False)
     sp, sn = ref_points[pick], ref_normals[pick]
-    first = _axis_icp(tree, sp, sn, points, normals, np.ones(3), np.zeros(3), iterations, keep)[3]
-    res = [_axis_icp(tree, sp, sn, points, normals, d, shift(sp, d), iterations, keep,
-                     give_up=(AXIS_START_GIVE_UP[0], AXIS_START_GIVE_UP[1] * first))[3] for d in starts]
-    k = int(np.argmin(res))
-    if res[k] < AXIS_START_MARGIN * first:
+    first = _axis_residual(tree, sp, sn, normals, *best[:3], keep)  # the first fit's, on the subsample
+    fits = [_axis_icp(tree, sp, sn, points, normals, d, shift(sp, d), iterations, keep,
+                      give_up=(AXIS_START_GIVE_UP[0], AXIS_START_GIVE_UP[1] * first)) for d in starts]
+    k = int(np.argmin([f[3] for f in fits]))
+    # (one that ends near the first fit's scales is in its minimum: not refitted)
+    if fits[k][3] < AXIS_START_MARGIN * first and np.abs(fits[k][1] - best[1]).max() > AXIS_START_SAME:
         d = starts[k]
         fit = _axis_icp(tree, ref_points, ref_normals, points, normals, d, shift(ref_points, d), iterations, keep)
         if fit[3] < AXIS_START_MARGIN * best[3]:
             best = fit
     return best
+
+
+def _axis_residual(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, normals: np.ndarray,
+                   rot: np.ndarray, d: np.ndarray, t: np.ndarray, keep: float) -> float:
+    """:func:`_axis_icp`'s residual of ``ref_points`` at rotation ``rot``, scales ``d``, shift ``t``."""
+    dist, j = tree.query(((ref_points - t) / d) @ rot)
+    ok = ((ref_normals * d) @ rot * normals[j]).sum(1) > MIN_NORMAL_COS * np.linalg.norm(ref_normals * d, axis=1)
+    if ok.sum() < 10:
+        return np.inf
+    m = ok & (dist <= _quantile(dist[ok], keep))
+    return float(np.mean(dist[m]) * (1.0 + (1.0 - ok.mean())))
 
 
 def _axis_icp(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray,
