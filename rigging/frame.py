@@ -520,12 +520,22 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
 def _axis_residual(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, normals: np.ndarray,
                    rot: np.ndarray, d: np.ndarray, t: np.ndarray, keep: float) -> float:
     """:func:`_axis_icp`'s residual of ``ref_points`` at rotation ``rot``, scales ``d``, shift ``t``."""
+    pairs = _axis_pairs(tree, ref_points, ref_normals, normals, rot, d, t, keep)
+    return np.inf if pairs is None else pairs[0]
+
+
+def _axis_pairs(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, normals: np.ndarray,
+                rot: np.ndarray, d: np.ndarray, t: np.ndarray, keep: float
+                ) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """(residual, kept pairs' mask, their target indices) of :func:`_axis_icp` at ``rot``, ``d``,
+    ``t``; None where fewer than 10 pairs agree in their normals."""
+    # Reference samples in the points' frame: undo the shift, the scales and the rotation.
     dist, j = tree.query(((ref_points - t) / d) @ rot)
     ok = ((ref_normals * d) @ rot * normals[j]).sum(1) > MIN_NORMAL_COS * np.linalg.norm(ref_normals * d, axis=1)
     if ok.sum() < 10:
-        return np.inf
+        return None
     m = ok & (dist <= _quantile(dist[ok], keep))
-    return float(np.mean(dist[m]) * (1.0 + (1.0 - ok.mean())))
+    return float(np.mean(dist[m]) * (1.0 + (1.0 - ok.mean()))), m, j
 
 
 def _axis_icp(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, points: np.ndarray,
@@ -540,13 +550,10 @@ def _axis_icp(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, poi
     for it in range(iterations):
         if give_up is not None and it == give_up[0] and res > give_up[1]:
             return rot, d, t, np.inf
-        # Reference samples in the points' frame: undo the shift, the scales and the rotation.
-        dist, j = tree.query(((ref_points - t) / d) @ rot)
-        ok = ((ref_normals * d) @ rot * normals[j]).sum(1) > MIN_NORMAL_COS * np.linalg.norm(ref_normals * d, axis=1)
-        if ok.sum() < 10:
+        pairs = _axis_pairs(tree, ref_points, ref_normals, normals, rot, d, t, keep)
+        if pairs is None:
             break
-        m = ok & (dist <= _quantile(dist[ok], keep))
-        res = float(np.mean(dist[m]) * (1.0 + (1.0 - ok.mean())))
+        res, m, j = pairs
         q, r = points[j[m]], ref_points[m]
         # The rotation, scales fixed: q onto the reference samples with the scales undone.
         rot = fit_similarity(q, (r - t) / d, with_scale=False).rotation
