@@ -236,7 +236,7 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     lines = _column_creases(img, s, iod, mid_xy, jm)
     if info is not None:
         info["candidates"] = [(img.xy(c[4], jm)[1], c[0] * PIXEL_IOD, c[5]) for c in lines]
-    lines = [c for c in lines if c[3] or c[5] >= STEP_MIN_SIDES]
+    lines = [c for c in lines if _not_a_drop(c)]
     creases = [c for c in lines if c[3]]
     beside = _beside_midline(img, s, iod, mid_xy, jm, creases)
     if beside is not None:
@@ -253,12 +253,18 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
     # No crease or step at full depth crosses the midline: a shallow one as wide as a mouth is the
     # lip line (WEAK_LINE_SHARE).
     weak = [c for c in _column_creases(img, s / WEAK_LINE_SHARE, iod, mid_xy, jm)
-            if (c[3] or c[5] >= STEP_MIN_SIDES) and c[0] * PIXEL_IOD >= CONFIDENT_WIDTH_IOD]
+            if _not_a_drop(c) and c[0] * PIXEL_IOD >= CONFIDENT_WIDTH_IOD]
     if not weak:
         return None
     if info is not None:
         info["weak"] = True
     return _pick_crease(weak, info)
+
+
+def _not_a_drop(c: tuple) -> bool:
+    """Whether a candidate of :func:`_column_creases` is a crease, or a step no deeper behind its
+    sides than :data:`STEP_MIN_SIDES` (not a chin's edge over the neck)."""
+    return bool(c[3] or c[5] >= STEP_MIN_SIDES)
 
 
 def _beside_midline(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, jm: int, traced: list

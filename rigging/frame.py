@@ -452,8 +452,8 @@ AXIS_FIT_TOL = 1e-4
 #: and wide: from the similarity 1.02 along y, residual 0.0187 IOD; from 1.3, 1.32 and 0.0138; FP
 #: error 8.9 -> 1.4 %). The frame's fit is also run from these scales (x, y, z), on
 #: AXIS_START_SAMPLES of the reference's samples, and the best of them is fitted on all of them
-#: where both residuals are under AXIS_START_MARGIN of the fit from the similarity's (about 25-35
-#: ms at 12k triangles, the first fit 20-50).
+#: where both residuals are under AXIS_START_MARGIN of the fit from the similarity's (30-60 ms at
+#: 12k triangles, median 37 over bench.rig_speed's 5 faces in a slow hour; the first fit 26-77).
 AXIS_STARTS = ((1.0, 1.15, 1.0), (1.0, 1.3, 1.0), (1.0, 0.87, 1.0))
 AXIS_START_SAMPLES = 300
 AXIS_START_MARGIN = 0.95
@@ -504,7 +504,8 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
     starts = np.asarray(starts, dtype=np.float64)
     pick = np.random.default_rng(0).choice(len(ref_points), min(AXIS_START_SAMPLES, len(ref_points)), replace=False)
     sp, sn = ref_points[pick], ref_normals[pick]
-    first = _axis_residual(tree, sp, sn, normals, *best[:3], keep)  # the first fit's, on the subsample
+    pairs = _axis_pairs(tree, sp, sn, normals, *best[:3], keep)
+    first = np.inf if pairs is None else pairs[0]  # the first fit's residual, on the subsample
     fits = [_axis_icp(tree, sp, sn, points, normals, d, shift(sp, d), iterations, keep,
                       give_up=(AXIS_START_GIVE_UP[0], AXIS_START_GIVE_UP[1] * first)) for d in starts]
     k = int(np.argmin([f[3] for f in fits]))
@@ -515,13 +516,6 @@ def fit_axis_scales(ref_points: np.ndarray, ref_normals: np.ndarray, points: np.
         if fit[3] < AXIS_START_MARGIN * best[3]:
             best = fit
     return best
-
-
-def _axis_residual(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, normals: np.ndarray,
-                   rot: np.ndarray, d: np.ndarray, t: np.ndarray, keep: float) -> float:
-    """:func:`_axis_icp`'s residual of ``ref_points`` at rotation ``rot``, scales ``d``, shift ``t``."""
-    pairs = _axis_pairs(tree, ref_points, ref_normals, normals, rot, d, t, keep)
-    return np.inf if pairs is None else pairs[0]
 
 
 def _axis_pairs(tree: KDTree, ref_points: np.ndarray, ref_normals: np.ndarray, normals: np.ndarray,

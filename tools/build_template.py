@@ -44,7 +44,7 @@ import numpy as np
 from rigging.reference import TEMPLATE_PATH, load_reference
 from rigging.rig import fp_index
 from tools import makehuman
-from tools.evalfaces import ETHNICITIES, age_macros, morphed_base
+from tools.evalfaces import ETHNICITIES, age_macros, check_ethnicity, morphed_base
 
 
 #: The younger templates: name -> MakeHuman age slider value (see the module docstring).
@@ -60,8 +60,8 @@ def default_human_targets(age: float = 0.5, ethnicity: str | None = None) -> dic
     """Target path -> weight of MakeHuman's default human (see the module docstring) at MakeHuman's
     age slider value ``age`` (0.5: 25 years, the default), of the three ethnicities at a third each
     or of ``ethnicity`` alone."""
-    if ethnicity is not None and ethnicity not in ETHNICITIES:
-        raise ValueError(f"ethnicity must be one of {', '.join(ETHNICITIES)}; got {ethnicity!r}")
+    if ethnicity is not None:
+        check_ethnicity(ethnicity)
     w: dict[str, float] = {}
 
     def add(path: str, x: float) -> None:

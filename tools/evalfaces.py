@@ -347,6 +347,12 @@ def age_macros(age: float) -> dict[str, float]:
     return {"young": 1 - t, "old": t}
 
 
+def check_ethnicity(name: str, what: str = "ethnicity") -> None:
+    """Raise ValueError (naming the argument ``what``) unless ``name`` is one of :data:`ETHNICITIES`."""
+    if name not in ETHNICITIES:
+        raise ValueError(f"{what} must be one of {', '.join(ETHNICITIES)}; got {name!r}")
+
+
 def random_shape(rng: np.random.Generator, *, shape_strength: float = 1.0,
                  age: float | None = None, one_ethnicity: str | None = None) -> dict[str, float]:
     """Seeded random target weights: shape sliders, one pick per group of alternatives, macros.
@@ -394,8 +400,7 @@ def random_shape(rng: np.random.Generator, *, shape_strength: float = 1.0,
     if macro > 0:
         eth = rng.dirichlet(np.ones(len(ETHNICITIES)))
         if one_ethnicity is not None:
-            if one_ethnicity not in ETHNICITIES:
-                raise ValueError(f"one_ethnicity must be one of {', '.join(ETHNICITIES)}; got {one_ethnicity!r}")
+            check_ethnicity(one_ethnicity, "one_ethnicity")
             eth = np.array([float(e == one_ethnicity) for e in ETHNICITIES])
         male = rng.uniform(0, 1)
         old = rng.uniform(0, MAX_OLD)
