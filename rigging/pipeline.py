@@ -43,7 +43,8 @@ from rigging.landmarks import find_landmarks, source_steps
 from rigging.mesh import face_components, weld_map
 from rigging.rbf import RBFWarp, Similarity, fit_robust_warp
 from rigging.refine import MeshWarp, adopt_patch_caches, face_submesh, mesh_nicp, patch_caches, smooth_warp
-from rigging.reference import is_ethnic_template, registration_rig, registration_templates
+from rigging.reference import (TEMPLATE_NAMES, is_ethnic_template, registration_rig, registration_template,
+                               registration_templates)
 from rigging.rig import FP_NAMES, JOINT_NAMES, Rig, fp_index
 
 log = logging.getLogger(__name__)
@@ -215,6 +216,19 @@ class _RefCache:
         return np.maximum.accumulate(np.asarray(g))
 
     @functools.cached_property
+    def alternative_samples(self) -> tuple:
+        """For the built-in reference's first registration rig: each later template's (name, its
+        vertices at ``icp_vertices`` and their unit normals, IOD, whether it is of one ethnicity
+        alone), for the face search (:func:`_alternatives`); () for any other reference. Stored
+        with these data: a fresh process would otherwise read the six templates and compute their
+        normals in its first call (22 ms at 12k on this machine, measured)."""
+        if self.ref is not registration_rig(_shared_default_reference()):
+            return ()
+        icp = self.icp_vertices
+        return tuple((name, t.vertices[icp], vertex_normals(t.vertices, t.faces)[icp], t.iod, is_ethnic_template(t))
+                     for name in TEMPLATE_NAMES[1:] for t in [registration_template(name)])
+
+    @functools.cached_property
     def locator(self) -> SurfaceLocator:
         """Closest points on the reference, exact (the benchmark's; rig() uses :attr:`projector`)."""
         return SurfaceLocator(self.ref.vertices, self.ref.faces)
@@ -238,7 +252,7 @@ class _RefCache:
         eye openings, the face template at every search scale, the source side of every step of
         the default descriptor sequence, the closest-point index (so that the whole of it can be
         stored, :mod:`rigging.refcache`)."""
-        _ = self.line_offset, self.eye_rims, self.projector, self.patch
+        _ = self.line_offset, self.eye_rims, self.projector, self.patch, self.mouth_gaps, self.alternative_samples
         scale_templates(self.template)
         source_steps(self.depth, self.pixels_per_iod, DEFAULT_SEQUENCE, self.descriptor_cache)
 
@@ -279,30 +293,31 @@ class _RefCache:
 _CACHE: dict[tuple, _RefCache] = {}
 
 
-_ALTERNATIVES: dict[tuple, tuple] = {}
+_ALTERNATIVES: dict[int, tuple] = {}
 
 
 def _alternatives(reference: Rig, rc: "_RefCache") -> tuple:
     """The registration templates after the first (:func:`rigging.reference.registration_templates`):
     their positions, normals and IOD of the first one's frame-fit samples (``rc.icp_vertices``: the
-    same mesh), and a callable giving its face template for the face search (made once, when
-    first needed), for :func:`rigging.frame.align_to_reference`."""
-    templates = registration_templates(reference)
-    if len(templates) < 2:
+    same mesh; :attr:`_RefCache.alternative_samples`), and a callable giving its face template for
+    the face search (made once, when first needed), for :func:`rigging.frame.align_to_reference`."""
+    if rc.ref is not registration_rig(reference):
         return ()
-    key = tuple(id(t) for t in templates) + (id(rc),)
+    key = id(rc)
     if key not in _ALTERNATIVES:
-        icp = rc.icp_vertices
         _ALTERNATIVES.clear()
         # The younger ones form a chain with their own face templates; the one-ethnicity ones are
         # compared each from the lead placement (rigging.frame._pick_template's ``siblings``).
-        _ALTERNATIVES[key] = tuple(
-            (t.vertices[icp], vertex_normals(t.vertices, t.faces)[icp], t.iod,
-             None if sibling else functools.cache(functools.partial(make_template, t.vertices, t.faces,
-                                                                    t.fp_positions, t.iod)), sibling)
-            for t in templates[1:]
-            for sibling in [is_ethnic_template(t)])
-    return _ALTERNATIVES[key]
+        _ALTERNATIVES[key] = (rc, tuple(
+            (pos, nrm, iod, None if sibling else functools.cache(functools.partial(_template_face, name)), sibling)
+            for name, pos, nrm, iod, sibling in rc.alternative_samples))
+    return _ALTERNATIVES[key][1]
+
+
+def _template_face(name: str) -> FaceTemplate:
+    """The face template (:func:`rigging.frame.make_template`) of the registration template ``name``."""
+    t = registration_template(name)
+    return make_template(t.vertices, t.faces, t.fp_positions, t.iod)
 
 
 def _ref_cache(ref: Rig, depth_fn, image_size) -> _RefCache:
@@ -662,7 +677,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     except ValueError as exc:
         raise EasyrigError(f"{src_name}: could not find a face in the mesh ({exc})") from None
     if finfo["template"]:
-        ref = registration_templates(given)[finfo["template"]]
+        ref = registration_template(TEMPLATE_NAMES[finfo["template"]])  # only the built-in has others
         rc = _ref_cache(ref, depth_fn, image_size)
         rc.source = "memory"
         iod = rc.iod

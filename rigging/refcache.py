@@ -3,14 +3,15 @@
 ``rig()`` needs, besides the reference itself, data that depend on the reference and the code
 only: its depth image and face template, the template scaled for the face search, the source side
 of every descriptor step (filtered image and watershed regions), its eye openings and lip line, a
-closest-point index of its surface (:class:`rigging.pipeline._RefCache`). Building them takes
+closest-point index of its surface, the mouth-open unit's motion, the other registration templates'
+samples for the face search (:class:`rigging.pipeline._RefCache`). Building them takes
 about 0.3 s on this project's 2-core machine, as long as rigging a 12k-triangle face, and a
 command-line run is a fresh process that would build them every time. So the first process
 writes them here and the next ones read them (about 20 ms).
 
 The file's name holds a key over everything they are computed from: the reference's arrays, the
-image size, the source of every module of :mod:`rigging` and the versions of numpy, scipy and
-scikit-image (k-d trees are stored as their points and built again). A change to any of those
+image size, the source of every module of :mod:`rigging`, the data files the reference's arrays do
+not hold (:data:`_DATA_FILES`) and the versions of numpy, scipy and scikit-image (k-d trees are stored as their points and built again). A change to any of those
 writes a new file (the oldest beyond :data:`KEEP_FILES` are removed); a file that cannot be read is
 ignored and written again.
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import mmap
 import os
 import pickle
 import tempfile
@@ -36,7 +38,7 @@ log = logging.getLogger(__name__)
 #: Environment variable naming the folder of these files ("off" or empty: no disk cache).
 CACHE_ENV = "EASYRIG_REFERENCE_CACHE"
 #: Bumped when the layout of the stored state changes.
-FORMAT = 2
+FORMAT = 3
 #: Cache files kept (the newest; several references or code versions side by side).
 KEEP_FILES = 12
 _PREFIX = "refcache-"
@@ -57,11 +59,14 @@ def cache_dir() -> Path | None:
 
 
 _CODE_DIGEST: str | None = None
+#: Data files (in ``rigging/data``) that the stored state is computed from besides the reference's
+#: own arrays: the other registration templates and the expression units (the mouth-open unit).
+_DATA_FILES = ("template.npz", "expression_units.json")
 
 
 def _code_digest() -> str:
-    """A digest of the source of every module of :mod:`rigging` and of the numerical libraries'
-    versions."""
+    """A digest of the source of every module of :mod:`rigging`, of :data:`_DATA_FILES` and of the
+    numerical libraries' versions."""
     global _CODE_DIGEST
     if _CODE_DIGEST is None:
         import scipy
@@ -70,9 +75,10 @@ def _code_digest() -> str:
         h = hashlib.sha256()
         for mod in (np, scipy, skimage):
             h.update(f"{mod.__name__} {mod.__version__};".encode())
-        for p in sorted(Path(__file__).parent.glob("*.py")):
+        here = Path(__file__).parent
+        for p in sorted(here.glob("*.py")) + [here / "data" / n for n in _DATA_FILES]:
             h.update(p.name.encode())
-            h.update(p.read_bytes())
+            h.update(p.read_bytes() if p.is_file() else b"(none)")
         _CODE_DIGEST = h.hexdigest()
     return _CODE_DIGEST
 
@@ -89,7 +95,49 @@ def cache_key(arrays: tuple[np.ndarray, ...], image_size: tuple[int, int]) -> st
 
 
 def _path(folder: Path, key: str) -> Path:
-    return folder / f"{_PREFIX}{key[:32]}.pkl"
+    return folder / f"{_PREFIX}{key[:32]}.bin"
+
+
+#: A cache file: this magic, the number of arrays n and the pickle's length (little-endian uint64),
+#: n (offset, length) pairs, the pickle (protocol 5) and, each at an offset that is a multiple of
+#: _ALIGN, the raw bytes of the n arrays it holds out of band. Read back, the arrays are views of
+#: the file mapped copy-on-write: only the pages a rig touches are read (from the page cache, many
+#: at a time), where unpickling copied all 12 MB (about 13 ms and 3000 page faults of a fresh
+#: process's first rig, measured).
+_MAGIC = b"ERCACHE3"
+_ALIGN = 64
+
+
+def _dumps(state: dict[str, Any]) -> list:
+    """The chunks of a cache file holding ``state`` (:data:`_MAGIC` says how it is laid out)."""
+    buffers: list[pickle.PickleBuffer] = []
+    body = pickle.dumps(state, protocol=5, buffer_callback=buffers.append)
+    raws = [b.raw() for b in buffers]
+    head = 24 + 16 * len(raws)
+    table, chunks, at = [], [], head + len(body)
+    for r in raws:
+        pad = -at % _ALIGN
+        chunks += [b"\0" * pad, r]
+        table += [at + pad, r.nbytes]
+        at += pad + r.nbytes
+    return [_MAGIC, np.array([len(raws), len(body), *table], dtype="<u8").tobytes(), body, *chunks]
+
+
+def _loads(mm: mmap.mmap) -> Any:
+    """The state in the mapped cache file ``mm`` (its arrays views of it); ValueError for a file
+    that is not one, or is cut short."""
+    size = len(mm)
+    if size < 24 or mm[:8] != _MAGIC:
+        raise ValueError("not a cache file of this format")
+    n, blen = (int(x) for x in np.frombuffer(mm, dtype="<u8", count=2, offset=8))
+    if 24 + 16 * n + blen > size:
+        raise ValueError("cut short")
+    table = np.frombuffer(mm, dtype="<u8", count=2 * n, offset=24).reshape(n, 2).astype(np.int64)
+    if n and (table[:, 0] + table[:, 1]).max() > size:
+        raise ValueError("cut short")
+    view = memoryview(mm)
+    body = view[24 + 16 * n:24 + 16 * n + blen]
+    return pickle.loads(body, buffers=[view[o:o + ln] for o, ln in table])
 
 
 def load(key: str) -> dict[str, Any] | None:
@@ -100,10 +148,13 @@ def load(key: str) -> dict[str, Any] | None:
     path = _path(folder, key)
     try:
         with open(path, "rb") as fh:
-            state = pickle.load(fh)
+            # Copy-on-write: the arrays read are writable, as unpickled ones, and the file stays
+            # as it is (it is replaced whole, never written in place: save()).
+            mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_COPY)
+        state = _loads(mm)
     except FileNotFoundError:
         return None
-    except Exception as exc:  # noqa: BLE001 - a truncated or foreign file: build again
+    except Exception as exc:  # noqa: BLE001 - a truncated, empty or foreign file: build again
         log.info("reference cache %s unreadable (%s); building it again", path, exc)
         return None
     if not isinstance(state, dict) or state.get("key") != key:
@@ -124,7 +175,7 @@ def save(key: str, state: dict[str, Any]) -> Path | None:
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=folder)
         with os.fdopen(fd, "wb") as fh:
-            pickle.dump({**state, "key": key}, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            fh.writelines(_dumps({**state, "key": key}))
         os.replace(tmp, path)
         tmp = None
     except Exception as exc:  # noqa: BLE001 - a folder not writable, a disk full: build it next time
@@ -143,7 +194,9 @@ def save(key: str, state: dict[str, Any]) -> Path | None:
 def _prune(folder: Path, keep: Path) -> None:
     """Remove all but the :data:`KEEP_FILES` newest cache files (``keep`` always stays)."""
     try:
-        files = sorted(folder.glob(f"{_PREFIX}*.pkl"), key=lambda p: p.stat().st_mtime, reverse=True)
+        # (earlier formats' files too: refcache-*.pkl, whole pickles)
+        files = sorted((p for p in folder.glob(f"{_PREFIX}*") if p.suffix in (".bin", ".pkl")),
+                       key=lambda p: p.stat().st_mtime, reverse=True)
         for p in [f for f in files if f != keep][KEEP_FILES - 1:]:
             p.unlink()
     except OSError:

@@ -97,6 +97,14 @@ def registration_templates(rig: Rig) -> tuple[Rig, ...]:
     return tuple(_template(n) for n in TEMPLATE_NAMES) if is_builtin(rig) else (rig,)
 
 
+def registration_template(name: str) -> Rig:
+    """The built-in reference's registration rig ``name`` (of :data:`TEMPLATE_NAMES`; "" is
+    :func:`registration_rig`'s), a shared object as theirs."""
+    if name not in TEMPLATE_NAMES:
+        raise ValueError(f"no registration template {name!r}; there are {TEMPLATE_NAMES}")
+    return _template(name)
+
+
 def is_ethnic_template(rig: Rig) -> bool:
     """Whether ``rig`` is one of the built-in reference's one-ethnicity registration rigs
     (:data:`ETHNIC_TEMPLATE_NAMES`)."""

@@ -2,8 +2,6 @@
 broken or unwritable cache only costs the time to build the data again."""
 from __future__ import annotations
 
-import pickle
-
 import numpy as np
 import pytest
 
@@ -31,7 +29,7 @@ def test_disk_cache_gives_the_same_rig_and_survives_a_broken_file(tmp_path, monk
     monkeypatch.setenv(refcache.CACHE_ENV, str(tmp_path))
     built = _fresh_rig(monkeypatch, sample_mesh)
     assert built.report["reference_cache"] == "built"
-    files = list(tmp_path.glob("refcache-*.pkl"))
+    files = list(tmp_path.glob("refcache-*.bin"))
     assert len(files) == 1
     assert rig(sample_mesh).report["reference_cache"] == "memory"
 
@@ -41,13 +39,37 @@ def test_disk_cache_gives_the_same_rig_and_survives_a_broken_file(tmp_path, monk
                  (built.rig.fp_positions, read.rig.fp_positions)):
         np.testing.assert_array_equal(a, b)
 
-    files[0].write_bytes(b"not a pickle")
-    again = _fresh_rig(monkeypatch, sample_mesh)
-    assert again.report["reference_cache"] == "built"
-    np.testing.assert_array_equal(again.rig.weights, built.rig.weights)
-    with open(files[0], "rb") as fh:
-        assert isinstance(pickle.load(fh), dict)  # written again, whole
+    whole = files[0].read_bytes()
+    for broken in (b"not a cache file", whole[:len(whole) // 2], b""):  # foreign, cut short, empty
+        files[0].write_bytes(broken)
+        again = _fresh_rig(monkeypatch, sample_mesh)
+        assert again.report["reference_cache"] == "built"
+        np.testing.assert_array_equal(again.rig.weights, built.rig.weights)
+        assert _fresh_rig(monkeypatch, sample_mesh).report["reference_cache"] == "disk"  # written again, whole
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_arrays_read_back_are_the_arrays_stored_and_writable(tmp_path, monkeypatch):
+    """The file's arrays come back as copy-on-write views of it: equal, of the same dtype, shape
+    and order, writable, and writing to them leaves the file as it was."""
+    from rigging import refcache
+
+    monkeypatch.setenv(refcache.CACHE_ENV, str(tmp_path))
+    state = {"a": np.arange(10.0), "f": np.asfortranarray(np.arange(12).reshape(3, 4)),
+             "strided": np.arange(20.0)[::3], "empty": np.zeros((0, 3)), "nested": [{"x": np.ones(3, np.float32)}, 7]}
+    path = refcache.save("k" * 64, state)
+    before = path.read_bytes()
+    back = refcache.load("k" * 64)
+    for k in ("a", "f", "strided", "empty"):
+        assert back[k].dtype == state[k].dtype and back[k].shape == state[k].shape
+        np.testing.assert_array_equal(back[k], state[k])
+    assert back["f"].flags.f_contiguous and back["nested"][1] == 7
+    np.testing.assert_array_equal(back["nested"][0]["x"], np.ones(3, np.float32))
+    back["a"][0] = -1.0
+    back["f"] += 1
+    assert path.read_bytes() == before
+    assert refcache.load("k" * 64)["a"][0] == 0.0
+    assert refcache.load("j" * 64) is None  # another key: no file
 
 
 def test_cache_off_or_unwritable_still_rigs(tmp_path, monkeypatch, sample_mesh):
@@ -99,7 +121,7 @@ def test_prepare_reference_stores_both_methods(tmp_path, monkeypatch):
     assert list(built)[:2] == ["full", "full (MakeHuman default human at 11 years)"] and len(built) == 8
     assert "full (MakeHuman default human, asian)" in built
     assert set(built.values()) == {"built"} and built["paper"] == "built"
-    assert len(list(tmp_path.glob("refcache-*.pkl"))) == 8
+    assert len(list(tmp_path.glob("refcache-*.bin"))) == 8
     monkeypatch.setattr(P, "_CACHE", {})
     assert set(P.prepare_reference().values()) == {"disk"}
 
