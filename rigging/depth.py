@@ -19,8 +19,12 @@ import numpy as np
 #: Signature of an injectable depth rasteriser (CPU here, GPU in ``shaders/``).
 DepthFn = Callable[..., tuple[np.ndarray, np.ndarray]]
 
-#: Candidate pixels handled per chunk by the CPU rasteriser: bounds peak memory (~100 MB).
-_CHUNK_PIXELS = 2_000_000
+#: Candidate pixels handled per chunk by the CPU rasteriser: bounds its peak memory (about 15 MB).
+#: A fresh process touches that memory for the first time in its first rig (each 4 kB page a
+#: fault, 3-4 us here): 2M a chunk cost a 512 x 512 image of a 12k-triangle face 97-116 ms and 22k
+#: faults in a fresh process (37-46 ms after), 250k 65-76 ms and 5.6k (the same image: the chunks
+#: are drawn in triangle order, a later one winning ties as within one).
+_CHUNK_PIXELS = 250_000
 
 
 def rasterize_depth(
@@ -259,12 +263,13 @@ def _raster_chunk(t: _Tris, s: int, e: int, w: int, depth: np.ndarray, tri_id: n
     zz = b0[inside] * t.z0[tt] + b1[inside] * t.z1[tt] + b2[inside] * t.z2[tt]
     pix = (y * w)[rid[inside]] + pc[inside]
     # Keep the largest z per pixel (ties: the last hit, i.e. the highest triangle index, wins), and
-    # only where it is in front of what earlier chunks drew. Linear time: no sort.
+    # only where it is not behind what earlier chunks (of lower triangle indices) drew: the same
+    # image whatever the chunks. Linear time: no sort.
     zmax = np.full(len(depth), -np.inf)
     np.maximum.at(zmax, pix, zz)
     front = zz == zmax[pix]
     pix, zz, tt = pix[front], zz[front], tt[front]
-    better = zz > depth[pix]
+    better = zz >= depth[pix]
     depth[pix[better]] = zz[better]
     tri_id[pix[better]] = tt[better]
 
