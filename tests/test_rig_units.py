@@ -54,6 +54,28 @@ def test_rasterizer_pixel_convention():
     assert (t[:, :2] == 0).all()
 
 
+
+
+def test_rasterizer_gives_the_same_image_whatever_its_chunks(monkeypatch):
+    """Drawn in chunks of candidate pixels, the image is the one drawn at once: where two
+    triangles meet a pixel centre at the same depth (coplanar copies, shared edges), the higher
+    triangle index wins in every chunking, as within one chunk."""
+    import rigging.depth as D
+
+    rng = np.random.default_rng(5)
+    v = rng.uniform(-1, 1, (40, 3))
+    f = rng.integers(0, 40, (60, 3))
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    f = np.vstack([f, f[:10]])  # exact copies: ties at every pixel they cover
+    size = (41, 37)
+    d1, t1 = rasterize_depth(v, f, ((-1.0, 1.0), (-1.0, 1.0)), size)
+    copies = np.isin(t1, np.arange(len(f) - 10, len(f)))
+    assert copies.sum() > 20  # the copies (the higher indices) won where they are in front
+    for chunk in (1, 50, 500):
+        monkeypatch.setattr(D, "_CHUNK_PIXELS", chunk)
+        d2, t2 = rasterize_depth(v, f, ((-1.0, 1.0), (-1.0, 1.0)), size)
+        np.testing.assert_array_equal(t2, t1)
+        np.testing.assert_array_equal(d2, d1)
 def test_similarity_recovered_exactly():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(20, 3))
