@@ -120,6 +120,41 @@ ANCHORED_SCHEDULE = ((100.0, 0.01, 2), (30.0, 0.01, 2), (10.0, 0.01, 2), (3.0, 0
 #: variants): the same FP error (median 2.48 -> 2.49 %, p90 3.61 -> 3.63 %) in two thirds of the time.
 REFINE_SCHEDULE = ((100.0, 0.0, 2), (30.0, 0.0, 2), (10.0, 0.0, 2), (3.0, 0.0, 2), (1.0, 0.0, 2))
 
+#: On a coarse target the refinement's last, supple rounds fold the reference's face onto the
+#: target's flat triangles, and the smooth regions slide (brows, cheeks, chin, jaw): its stiffness
+#: is kept at or above a floor that grows with the target's edge length at the face (IOD), from
+#: none at STIFFNESS_FLOOR_EDGES[0] to STIFFNESS_FLOOR_MAX at [1] and beyond, log-linearly from 1
+#: between them. Meshes of MakeHuman's resolution or finer (edges 0.04-0.05 IOD: base, face crop,
+#: mask, shoulders, re-tessellated) are unchanged. Measured on 40 fresh faces (seeds 17100-17139)
+#: decimated to N triangles (edges at the face), median FP error with a floor of 0 / 3 / 10:
+#: 1k (0.14) 2.55 / 2.49 / 2.49 %; 2k (0.10) 2.28 / 2.19 / 2.13 %; 3k (0.08) 2.11 / 2.10 / 2.07 %;
+#: 5k (0.063) 1.72 / 1.73 / 1.77 %; the undecimated faces (0.047) 1.39 / 1.51 / 1.63 %.
+STIFFNESS_FLOOR_EDGES = (0.065, 0.10)
+STIFFNESS_FLOOR_MAX = 10.0
+
+
+def stiffness_floor(edge_iod: float) -> float:
+    """The refinement's least stiffness for a target whose edges at the face are ``edge_iod`` (IOD)
+    long (:data:`STIFFNESS_FLOOR_EDGES`): 0 (no floor) up to the first edge length."""
+    e0, e1 = STIFFNESS_FLOOR_EDGES
+    if not edge_iod > e0:
+        return 0.0
+    share = min(1.0, (edge_iod - e0) / (e1 - e0))
+    return float(STIFFNESS_FLOOR_MAX ** share)
+
+
+def _face_edge_iod(v: np.ndarray, f: np.ndarray, face_points: np.ndarray, iod: float) -> float:
+    """Median length (over ``iod``) of the edges of the triangles with a corner in the box of
+    ``face_points`` (the target's face, wherever the mesh goes on: a neck, a body)."""
+    lo, hi = face_points.min(0), face_points.max(0)
+    inb = ((v >= lo) & (v <= hi)).all(1)
+    t = f[inb[f[:, 0]]]
+    if len(t) == 0:
+        return 0.0
+    e = np.linalg.norm(v[t] - v[np.roll(t, 1, axis=1)], axis=2)
+    return float(np.median(e) / iod)
+
+
 #: Weight of the eye openings' rim anchors in the refinement (rigging.eyes; 0: off), as the
 #: schedule's landmark weight.
 EYE_ANCHOR_WEIGHT = 0.1
@@ -725,6 +760,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     moved, locked_pos, reanchor = np.zeros(0, dtype=np.int64), np.zeros((0, 3)), False
     mouth_open = 0.0
     n_eyes = 0
+    floor = 0.0
     if paper:
         if n_land >= 4:
             fwd = RBFWarp(lm.src, lm.tar, kernel="tps", smoothing=1e-3)
@@ -773,8 +809,11 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         x0 = fv if not mouth_open else fv + mouth_open * rc.mouth_open[np.unique(ref.faces[f_ids])]
         # The eye openings' rims, found on both, hold the lids' margins together (rigging.eyes) in
         # the refinement's last rounds: the first ones put the reference's rims near the target's.
-        k_last = REFINE_SCHEDULE[-1][2]
-        steps = [(a, b) for a, b, k in REFINE_SCHEDULE for _ in range(k)]
+        floor = stiffness_floor(_face_edge_iod(v, fs, near_to, iod))
+        refine_schedule = tuple((max(a, floor), b, k) for a, b, k in REFINE_SCHEDULE)
+        anchored_schedule = tuple((max(a, floor), b, k) for a, b, k in ANCHORED_SCHEDULE)
+        k_last = refine_schedule[-1][2]
+        steps = [(a, b) for a, b, k in refine_schedule for _ in range(k)]
         head, tail = steps[:-k_last], steps[-k_last:]
         # The mouth's and jaw's FPs locked onto the target's own features (rigging.features: mouth
         # corners at the ends of the lip crease, the lip halfway points following, jaw points below
@@ -806,10 +845,10 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             n_eyes = sum(r is not None for r in tar_rims.values())
             eye_s, eye_t = rim_anchors(rc.eye_rims, tar_rims, so_far)
         if reanchor:
-            a_w = ANCHORED_SCHEDULE[0][1]
+            a_w = anchored_schedule[0][1]
             xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[moved], eye_s]),
                                     np.vstack([locked_pos, eye_t]), iod, tar_vertex_normals=tn_v,
-                                    schedule=ANCHORED_SCHEDULE, start=xdef,
+                                    schedule=anchored_schedule, start=xdef,
                                     anchor_weights=_anchor_shares(len(moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w))
         else:
             xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, eye_s, eye_t, iod, tar_vertex_normals=tn_v,
@@ -924,6 +963,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "projection": projection,
         "eye_openings": int(n_eyes),
         "reanchored": bool(reanchor),
+        "stiffness_floor": round(float(floor), 3),
         "mouth_open": float(mouth_open),
         "holes_filled": int(n_holes),
         "triangles_turned": int(n_turned),

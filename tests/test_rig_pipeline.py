@@ -209,6 +209,26 @@ def test_a_short_wide_face_is_fitted_its_proportions_from_more_than_one_start(re
     assert _err(r.rig.fp_positions, face.fp_true) > 0.06
 
 
+def test_a_coarse_face_is_refined_no_suppler_than_its_triangles_allow(faces, reference, monkeypatch):
+    """A face decimated to 2k triangles (edges at the face about 0.1 IOD): the refinement's
+    stiffness keeps a floor (rigging.pipeline.stiffness_floor), and its FPs land closer than with
+    the supple last rounds (1.63 against 1.74 % of the IOD); a face of MakeHuman's resolution
+    keeps the whole schedule."""
+    import rigging.pipeline as P
+
+    by = {f.variant: f for f in faces}
+    coarse, fine = by["decimated_2k/mm_shifted"], by["base/m"]
+    assert P.rig(_mesh(fine.vertices, fine.faces), reference).report["stiffness_floor"] == 0.0
+    r = P.rig(_mesh(coarse.vertices, coarse.faces), reference)
+    assert r.report["stiffness_floor"] > 5
+    with_floor = _err(r.rig.fp_positions, coarse.fp_true)
+    monkeypatch.setattr(P, "STIFFNESS_FLOOR_MAX", 1.0)  # the stiffness the schedule ends at: no floor
+    r = P.rig(_mesh(coarse.vertices, coarse.faces), reference)
+    assert r.report["stiffness_floor"] == 1.0
+    assert with_floor < _err(r.rig.fp_positions, coarse.fp_true) - 0.0005
+    assert P.stiffness_floor(0.05) == 0.0 and P.stiffness_floor(0.2) == P.STIFFNESS_FLOOR_MAX
+
+
 @pytest.mark.parametrize("seed, variant, wide", [(12017, "shoulders/mm_moved", 3), (16281, "shoulders/mm_rotated", 0),
                                                  (16229, "body/cm_rotated", 3), (16277, "body/m_moved", 10)])
 def test_a_babys_bust_or_body_is_searched_for_with_a_template_of_its_age(reference, seed, variant, wide):
