@@ -14,7 +14,7 @@ frame (the face looks down +Z, +Y up):
   from the midline until it fades (:func:`trace_lip_line`; through a weak stretch on a coarse
   mesh, :data:`WEAK_SHARE`);
 * jaw points: straight below the (locked) mouth corner, the first skin facing down by more than
-  45 degrees (:func:`lock_jaw`);
+  45 degrees (:func:`lock_jaw`; off by default, :data:`LOCK_JAW`);
 * lip halfway points: moved by half their corner's correction (:data:`FOLLOW_CORNER`); the
   reference's own rule (most anterior point of the lip, :func:`lip_points`) and a chin rule
   (:func:`lock_chin`) are here but off, measured worse (:data:`LOCK_LIPS`, :data:`LOCK_CHIN`).
@@ -758,8 +758,13 @@ FOLLOW_MOUTH: tuple[str, ...] = ("chin", "jaw_l", "jaw_r")
 #: Whether the chin rule runs: off, measured worse on the dev faces (median 2.6 -> 3.3 % IOD: the
 #: most anterior point of a flat chin moves with small pitch errors of the frame).
 LOCK_CHIN = False
-#: Whether the jaw rule runs (dev faces: median 3.9 -> 3.5 % IOD left, 4.2 -> 4.1 % right).
-LOCK_JAW = True
+#: Whether the jaw rule runs: off. It was measured better on early dev faces (median 3.9 -> 3.5 %
+#: IOD left, 4.2 -> 4.1 % right), when the registration put the jaw worse than now; on fresh faces
+#: the registration's jaw points are the nearer (seeds 17100-17139, base: jaw 2.91 -> 0.98 and 1.33
+#: % median without the rule, the face's mean FP error 1.39 -> 1.20 %; the bench's 240 targets 3.90
+#: and 3.66 -> 3.12 %; rigging.pipeline's ANCHORED_SCHEDULE says how the refinement changed with
+#: it). A jaw point still follows a mouth moved onto its lip line (FOLLOW_MOUTH).
+LOCK_JAW = False
 
 __all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "vertical_profile", "render_mouth", "crease_strength", "trace_lip_line", "reference_line_offset", "corner_from_line",
            "lip_points", "MouthImage"]

@@ -93,11 +93,20 @@ TARGET_SAMPLE_RADIUS_IOD = 0.1
 #: The mouth's and jaw's FPs are locked onto the target's features (rigging.features) after this
 #: many rounds of the refinement (of REFINE_SCHEDULE's first eight, before the eye rims) ...
 LOCK_AFTER_ROUNDS = 6
-#: ... and when a locked FP lies more than this (fraction of the IOD) from where the refinement put
-#: it, the rest of the refinement has the locked FPs as anchors ...
-REANCHOR_IOD = 0.04
-#: ... on this schedule ((stiffness, anchor weight, rounds) as rigging.refine.NICP_SCHEDULE), from
-#: where the refinement got to (the stiffness still measures the deformation from the rest shape).
+#: ... and where any FP was locked, the rest of the refinement has the locked FPs as anchors ...
+#: (Before, only where one lay more than 0.04 IOD from where the refinement put it: 68 % of the
+#: generated faces, the others ending on the schedule's last four rounds. Always, from stiffness 30
+#: (the schedule below), with the jaw rule off (rigging.features.LOCK_JAW): on the bench's 240
+#: targets (seeds 12000-12039 x 6 variants) FP median / p90 / max 1.64 / 2.80 / 4.84 -> 1.56 /
+#: 2.73 / 4.73 %, the paper's error 0.253 -> 0.243, weight error 0.037 -> 0.036, deformation ratio
+#: 1.05 (1.17) -> 1.04 (1.15), lip bleed 183 -> 183; fresh children (seeds 17210-17229 at 11
+#: years x 4 variants) 1.75 / 2.89 / 3.91 -> 1.63 / 2.85 / 3.73 %, asian faces (17230-17249 x 4)
+#: 1.71 / 3.02 / 4.09 -> 1.51 / 2.89 / 4.25 %, african decimated ones (17140-17169 x 2) 2.46 /
+#: 3.24 / 4.36 -> 2.51 / 3.10 / 4.36 %, weight errors the same or 0.001 lower. The jaw rule off
+#: alone: 1.61 / 2.79 / 4.84 % (fewer faces re-anchored, weight error up on the fresh sets); and
+#: re-anchoring always from stiffness 100, 1.57 / 2.75 / 4.71 % in two more rounds.)
+#: The schedule ((stiffness, anchor weight, rounds) as rigging.refine.NICP_SCHEDULE), from where
+#: the refinement got to (the stiffness still measures the deformation from the rest shape).
 #: Locking after 6 rounds instead of after all 10 (and running this schedule then instead of after
 #: the other 4): 16 rounds instead of 20 where it re-anchors (most generated faces). Measured on 480
 #: fresh targets (seeds 15500-15539 and the bench's 12000-12039, 6 variants each): FP median 2.21
@@ -113,7 +122,7 @@ REANCHOR_IOD = 0.04
 #: 1.306; on 120 others (12100-12119) median 2.46 -> 2.48 %, p90 3.47 -> 3.35 %, max 4.94 ->
 #: 4.82 %, weight error 0.0546 -> 0.0542, 1.303 -> 1.302; lip bleed the same on both. Most
 #: generated faces take this path: a third of this second refinement's time saved on them.
-ANCHORED_SCHEDULE = ((100.0, 0.01, 2), (30.0, 0.01, 2), (10.0, 0.01, 2), (3.0, 0.01, 2), (1.0, 0.01, 2))
+ANCHORED_SCHEDULE = ((30.0, 0.01, 2), (10.0, 0.01, 2), (3.0, 0.01, 2), (1.0, 0.01, 2))
 
 #: The refinement's schedule ((stiffness, anchor weight, rounds)): rigging.refine.NICP_SCHEDULE's
 #: stiffnesses with two rounds each instead of three. Measured on 48 dev targets (12 seeds x 4
@@ -833,7 +842,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             fp_lock, locked = lock_features(v, fs, fp_est, iod, info=feature_info, line_offset=rc.line_offset)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         locked_pos = tloc.query(fp_lock[moved])[0] if len(moved) else np.zeros((0, 3))
-        reanchor = bool(len(moved)) and np.linalg.norm(locked_pos - fp_est[moved], axis=1).max() > REANCHOR_IOD * iod
+        reanchor = bool(len(moved))
         if not reanchor and k_lock < len(head):
             xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                     tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[k_lock:]),

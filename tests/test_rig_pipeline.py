@@ -157,7 +157,6 @@ def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, mon
     Measured on 36 fresh targets (seeds 16150-16155 x 6 variants): FP error 6.04 -> 2.67 % at the
     median, 33.7 -> 4.0 % at most; 6-year-olds 3.41 -> 1.94 %; 120 adult targets unchanged."""
     import rigging.pipeline as P
-    from rigging.reference import registration_rig
     from tools.evalfaces import FIXTURE_UNITS, make_face
 
     face = make_face(16131, reference, units=FIXTURE_UNITS, age=0.0)
@@ -167,7 +166,7 @@ def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, mon
     assert len(res) >= 4 and res[3] < 0.75 * res[0]  # the chain reached the 1-year-old's template
     assert _err(r.rig.fp_positions, face.fp_true) < 0.035
     # Against the default human alone (as before): 5.6 % on this face.
-    monkeypatch.setattr(P, "registration_templates", lambda rig: (registration_rig(rig),))
+    monkeypatch.setattr(P, "_alternatives", lambda reference, rc: ())  # no other template to compare
     r = P.rig(_mesh(face.vertices, face.faces), reference)
     assert r.report["frame"]["template"] == "MakeHuman default human"
     assert _err(r.rig.fp_positions, face.fp_true) > 0.045
