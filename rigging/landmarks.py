@@ -64,6 +64,27 @@ class Landmarks:
     steps: list[StepRecord] = field(default_factory=list)
 
 
+#: The paper fits an RBF after every step and says nothing of the coarse steps' few landmarks. A
+#: thin-plate spline's affine part is undetermined by landmarks that lie along a line, and the coarse
+#: steps' seeds do: the maxima of a broadly smoothed face are on its midline (the nose tip, its
+#: bridge, the chin). Fitted to them, the spline sheared the image sideways, the next steps matched
+#: regions of different features under it (pairs 0.9-1.0 IOD apart) and the FPs went up to 2.5
+#: IOD astray. Our choice where the paper is silent: until the landmarks spread across the image
+#: (the smaller singular value of their spread at least this share of the larger, on both
+#: images), the warp is the least-squares similarity of the pairs.
+PAPER_SPAN_SHARE = 0.2
+
+
+def spans(points: np.ndarray, share: float) -> bool:
+    """Whether ``points`` (n, d) spread in every direction: the smallest singular value of their
+    centred coordinates is at least ``share`` times the largest."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) <= p.shape[1]:
+        return False
+    sv = np.linalg.svd(p - p.mean(0), compute_uv=False)
+    return bool(sv[0] > 0 and sv[-1] >= share * sv[0])
+
+
 def _fit_pixel_warps(src_px: np.ndarray, tar_px: np.ndarray, *, smoothing: float, robust: bool,
                      ) -> tuple[Callable, Callable, np.ndarray]:
     if len(src_px) == 0:
@@ -74,12 +95,16 @@ def _fit_pixel_warps(src_px: np.ndarray, tar_px: np.ndarray, *, smoothing: float
         inv, inl2 = fit_robust_warp(tar_px, src_px, smoothing=smoothing)
         return fwd, inv, inl & inl2
     # The paper taken literally: an interpolating thin-plate spline after every step (a
-    # translation while fewer than three pairs exist).
-    from rigging.rbf import RBFWarp
+    # translation while fewer than three pairs exist; a similarity while they do not span the
+    # image, PAPER_SPAN_SHARE).
+    from rigging.rbf import RBFWarp, fit_similarity
 
     if len(src_px) < 3:
         sh = (tar_px - src_px).mean(0)
         return (lambda x: x + sh), (lambda x: x - sh), np.ones(len(src_px), bool)
+    if not spans(src_px, PAPER_SPAN_SHARE) or not spans(tar_px, PAPER_SPAN_SHARE):
+        sim = fit_similarity(src_px, tar_px)
+        return sim, sim.inverse(), np.ones(len(src_px), bool)
     f = RBFWarp(src_px, tar_px, kernel="tps", smoothing=smoothing)
     g = RBFWarp(tar_px, src_px, kernel="tps", smoothing=smoothing)
     return f, g, np.ones(len(src_px), bool)

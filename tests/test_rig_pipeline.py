@@ -72,6 +72,24 @@ def test_paper_method_runs_and_is_reported(faces, reference):
     np.testing.assert_allclose(r.rig.weights.sum(1), 1.0, atol=1e-9)
 
 
+def test_paper_method_keeps_its_first_landmarks_from_shearing_the_face(reference, monkeypatch):
+    """seed1's re-tessellated face: the paper method's first steps matched three seeds along the
+    midline, the thin-plate spline through them sheared the image, the next steps matched
+    different features and the FPs went 1.4 IOD astray on average (7 landmarks); with a
+    similarity until the landmarks spread (rigging.landmarks.PAPER_SPAN_SHARE), 54 landmarks and
+    7.6 %."""
+    import rigging.landmarks as LM
+    from rigging.pipeline import rig
+    from tools.evalfaces import FIXTURE_UNITS, eval_set
+
+    face = next(iter(eval_set([1], ["retessellated/cm_moved"], reference=reference, units=FIXTURE_UNITS)))
+    r = rig(_mesh(face.vertices, face.faces), reference, method="paper")
+    assert r.report["landmarks"] > 30 and _err(r.rig.fp_positions, face.fp_true) < 0.12
+    monkeypatch.setattr(LM, "PAPER_SPAN_SHARE", 0.0)  # the spline from the first three pairs on
+    r = rig(_mesh(face.vertices, face.faces), reference, method="paper")
+    assert r.report["landmarks"] < 15 and _err(r.rig.fp_positions, face.fp_true) > 0.5
+
+
 @pytest.mark.parametrize("angle_deg", [20.0])
 def test_turned_face_and_millimetres(faces, reference, angle_deg):
     from rigging.pipeline import rig

@@ -76,6 +76,28 @@ def test_rasterizer_gives_the_same_image_whatever_its_chunks(monkeypatch):
         d2, t2 = rasterize_depth(v, f, ((-1.0, 1.0), (-1.0, 1.0)), size)
         np.testing.assert_array_equal(t2, t1)
         np.testing.assert_array_equal(d2, d1)
+def test_paper_warp_is_a_similarity_until_the_landmarks_spread():
+    """The paper method's pixel warp (rigging.landmarks, robust=False): three landmarks along a
+    line (the coarse steps' midline seeds) leave a thin-plate spline's affine part undetermined
+    across the line; fitted anyway it sends a point 40 pixels off the line 119 pixels astray. Until
+    the landmarks spread (PAPER_SPAN_SHARE) the warp is their similarity, and its inverse undoes it."""
+    import rigging.landmarks as LM
+
+    src = np.array([[10.0, 50.0], [30.0, 50.0], [60.0, 50.5]])
+    tar = np.array([[12.0, 51.0], [32.0, 51.4], [62.0, 51.0]])
+    assert not LM.spans(src, LM.PAPER_SPAN_SHARE)
+    off = np.array([[30.0, 90.0]])
+    f, g, inl = LM._fit_pixel_warps(src, tar, smoothing=0.02, robust=False)
+    np.testing.assert_allclose(f(off), [[32.46, 91.0]], atol=0.05)
+    np.testing.assert_allclose(g(f(off)), off, atol=1e-9)
+    assert inl.all()
+    spread = np.array([[10.0, 10.0], [60.0, 12.0], [30.0, 60.0], [55.0, 58.0]])
+    assert LM.spans(spread, LM.PAPER_SPAN_SHARE)
+    f, _, _ = LM._fit_pixel_warps(spread, spread + [[1.0, 0.0], [0.0, 1.0], [0.5, 0.5], [0.0, 0.0]],
+                                  smoothing=0.0, robust=False)
+    np.testing.assert_allclose(f(spread), spread + [[1.0, 0.0], [0.0, 1.0], [0.5, 0.5], [0.0, 0.0]], atol=1e-6)
+
+
 def test_similarity_recovered_exactly():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(20, 3))
