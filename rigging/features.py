@@ -12,7 +12,8 @@ frame (the face looks down +Z, +Y up):
   crease, :data:`CREASE_REACH_IOD`);
 * mouth corners: the lateral ends of the lip line, a crease (or an open slit) followed sideways
   from the midline until it fades (:func:`trace_lip_line`; through a weak stretch on a coarse
-  mesh, :data:`WEAK_SHARE`);
+  mesh, :data:`WEAK_SHARE`), moved as the template's own corner FP lies from the end this rule
+  finds on the template (:func:`reference_corner_offsets`, :data:`CORNER_OFFSET_SHARE`);
 * jaw points: straight below the (locked) mouth corner, the first skin facing down by more than
   45 degrees (:func:`lock_jaw`; off by default, :data:`LOCK_JAW`);
 * lip halfway points: moved by half their corner's correction (:data:`FOLLOW_CORNER`); the
@@ -127,6 +128,16 @@ NOSE_GAP_MIN_IOD = 0.06
 #: The FPs that move with the lip line.
 MOUTH_FPS = ("mouth_corner_l", "mouth_corner_r", "lip_upper_mid", "lip_lower_mid", "lip_upper_l", "lip_upper_r",
              "lip_lower_l", "lip_lower_r")
+#: The corner found (the lip line's end seen from the front) is moved by this share (x, y, z) of
+#: the template's own corner offset (:func:`reference_corner_offsets`: its corner FP minus the one
+#: this rule finds on it, in IOD; 0.9 % behind on the default human, 5.7 % behind and 2.1 % above
+#: on the african one, whose full lips hide the commissure, 2.5 % behind and 3.3 % inward on the
+#: 1-year-old). Measured on the bench's 240 targets (seeds 12000-12039 x 6 variants): FP median /
+#: p90 / max 1.56 / 2.73 / 4.73 -> 1.52 / 2.66 / 4.67 %, the corners 1.92 and 1.73 -> 1.04 and
+#: 1.05 %, the paper's error 0.243 -> 0.231, lip bleed 183 -> 189; z alone 1.53 / 2.68 / 4.70 %,
+#: bleed 185. Fresh african faces (seeds 17330-17344, base and decimated): corners 6.43 -> 2.20 %,
+#: FP median 2.27 -> 1.94 %; 60 fresh ones of the usual mix 1.32 -> 1.01 % and 1.66 -> 1.64 %.
+CORNER_OFFSET_SHARE = np.array([1.0, 1.0, 1.0])
 #: A crease end is accepted as a mouth corner only within this distance of the warp's estimate.
 CORNER_MAX_MOVE_IOD = 0.08
 #: The most anterior lip point is searched this far above / below the lip line.
@@ -534,9 +545,27 @@ def reference_line_offset(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarra
     return float((img.xy(rows[jm - cols[0]], jm)[1] - mid[1]) / iod)
 
 
+def reference_corner_offsets(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
+                             ) -> dict[str, np.ndarray | None]:
+    """Side ("l", "r") -> the reference's own mouth corner FP minus the corner this module finds on
+    it (:func:`corner_from_line`, from its own FPs), (3,) in IOD; None where it finds none."""
+    v, f, fp = np.asarray(vertices, np.float64), np.asarray(faces, np.int64), np.asarray(fp, np.float64)
+    out: dict[str, np.ndarray | None] = {"l": None, "r": None}
+    img, _, line = _mouth_view(v, f, fp, iod)
+    if line is None:
+        return out
+    _, rows, ends = line
+    for side, sgn, end in (("l", 1.0, ends[1]), ("r", -1.0, ends[0])):
+        k = fp_index(f"mouth_corner_{side}")
+        p = corner_from_line(img, rows, end, sgn, iod)
+        if np.isfinite(p).all() and np.linalg.norm(p[:2] - fp[k, :2]) < CORNER_MAX_MOVE_IOD * iod:
+            out[side] = (fp[k] - p) / iod
+    return out
+
+
 def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, *,
-                        info: dict | None = None, line_offset: float | None = None
-                        ) -> tuple[np.ndarray, dict[str, bool]]:
+                        info: dict | None = None, line_offset: float | None = None,
+                        corner_offsets: dict | None = None) -> tuple[np.ndarray, dict[str, bool]]:
     """Move the mouth corners onto the lateral ends of the target's lip line, the lip halfway points
     with them (:data:`FOLLOW_CORNER`, :data:`LOCK_LIPS`).
 
@@ -553,7 +582,9 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     found : dict FP name -> bool, whether the rule moved it
 
     ``line_offset`` (IOD): the reference's lip line height above its lip midline midpoint
-    (:func:`reference_line_offset`; default :data:`LINE_OFFSET_IOD`).
+    (:func:`reference_line_offset`; default :data:`LINE_OFFSET_IOD`). ``corner_offsets``: the
+    reference's :func:`reference_corner_offsets` (default none: the corners where the rule finds
+    them).
 
     ``info`` (optional) receives ``lip_line``, the lip line found ((k, 2) x, y from left to right;
     its ends are the corners' x), for the lip rule of :func:`rigging.weights.resolve_lip_conflicts`.
@@ -603,6 +634,8 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
         k = fp_index(f"mouth_corner_{side}")
         p = corner_from_line(img, rows, end, sgn, iod)
         if np.isfinite(p).all() and np.linalg.norm(p[:2] - fp[k, :2]) < CORNER_MAX_MOVE_IOD * iod:
+            if corner_offsets is not None and corner_offsets.get(side) is not None:
+                p = p + CORNER_OFFSET_SHARE * np.asarray(corner_offsets[side]) * iod
             fp[k] = p
             found[f"mouth_corner_{side}"] = True
         corner[side] = fp[k]
@@ -729,13 +762,15 @@ def lock_jaw(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
 
 
 def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, *,
-                  info: dict | None = None, line_offset: float | None = None) -> tuple[np.ndarray, dict[str, bool]]:
+                  info: dict | None = None, line_offset: float | None = None,
+                  corner_offsets: dict | None = None) -> tuple[np.ndarray, dict[str, bool]]:
     """All the rules of this module in turn (see :func:`lock_mouth_features`, :func:`lock_chin`).
 
     Returns (fp (30, 3) copy with the found FPs moved, not yet snapped; dict FP name -> moved).
     """
     info = {} if info is None else info
-    fp, found = lock_mouth_features(vertices, faces, fp, iod, info=info, line_offset=line_offset)
+    fp, found = lock_mouth_features(vertices, faces, fp, iod, info=info, line_offset=line_offset,
+                                    corner_offsets=corner_offsets)
     shift = info.get("mouth_shift")
     if shift is not None and FOLLOW_MOUTH:
         # The warp missed the whole mouth (a long lower face): what lies below it missed as much.
@@ -766,5 +801,5 @@ LOCK_CHIN = False
 #: it). A jaw point still follows a mouth moved onto its lip line (FOLLOW_MOUTH).
 LOCK_JAW = False
 
-__all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "vertical_profile", "render_mouth", "crease_strength", "trace_lip_line", "reference_line_offset", "corner_from_line",
+__all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "vertical_profile", "render_mouth", "crease_strength", "trace_lip_line", "reference_line_offset", "reference_corner_offsets", "corner_from_line",
            "lip_points", "MouthImage"]

@@ -32,7 +32,7 @@ from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.eyes import find_eye_rims, rim_anchors
-from rigging.features import lock_features, reference_line_offset
+from rigging.features import lock_features, reference_corner_offsets, reference_line_offset
 from rigging.frame import (AXIS_STARTS, FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales,
                            frontal_view_bounds, make_template, scale_templates)
 from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
@@ -296,7 +296,8 @@ class _RefCache:
         eye openings, the face template at every search scale, the source side of every step of
         the default descriptor sequence, the closest-point index (so that the whole of it can be
         stored, :mod:`rigging.refcache`)."""
-        _ = self.line_offset, self.eye_rims, self.projector, self.patch, self.mouth_gaps, self.alternative_samples
+        _ = (self.line_offset, self.corner_offsets, self.eye_rims, self.projector, self.patch, self.mouth_gaps,
+             self.alternative_samples)
         scale_templates(self.template)
         source_steps(self.depth, self.pixels_per_iod, DEFAULT_SEQUENCE, self.descriptor_cache)
 
@@ -321,6 +322,12 @@ class _RefCache:
     def line_offset(self) -> float | None:
         """The reference's own lip line height above its lip midline midpoint (IOD), or None."""
         return reference_line_offset(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
+
+    @functools.cached_property
+    def corner_offsets(self) -> dict:
+        """The reference's own mouth corners minus those the corner rule finds on it
+        (:func:`rigging.features.reference_corner_offsets`)."""
+        return reference_corner_offsets(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
 
     @functools.cached_property
     def eye_rims(self) -> dict:
@@ -839,7 +846,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         if mouth_open and not MOUTH_OPEN_LOCKS:
             fp_lock, locked = fp_est, {}
         else:
-            fp_lock, locked = lock_features(v, fs, fp_est, iod, info=feature_info, line_offset=rc.line_offset)
+            fp_lock, locked = lock_features(v, fs, fp_est, iod, info=feature_info, line_offset=rc.line_offset,
+                                            corner_offsets=rc.corner_offsets)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         locked_pos = tloc.query(fp_lock[moved])[0] if len(moved) else np.zeros((0, 3))
         reanchor = bool(len(moved))

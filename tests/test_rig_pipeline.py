@@ -209,6 +209,37 @@ def test_a_face_of_one_ethnicity_is_registered_against_the_default_human_of_it(r
     assert _err(r.rig.fp_positions, face.fp_true) > 0.015
 
 
+def test_mouth_corners_are_placed_as_the_template_places_its_own(reference, monkeypatch):
+    """The corner rule finds the end of the lip line seen from the front; each template's own
+    corner FP lies elsewhere, by an amount the rule measures on the template itself
+    (rigging.features.reference_corner_offsets): 0.9 % of the IOD behind it on the default human,
+    5.7 % behind and 2.1 % above on the african one, whose full lips hide the commissure. A face of
+    that ethnicity alone (seed17349): its corners 10.9 and 7.2 % off without the offsets."""
+    import rigging.features as FT
+    import rigging.pipeline as P
+    from rigging.reference import registration_template
+    from rigging.rig import fp_index
+    from tools.evalfaces import FIXTURE_UNITS, make_face
+
+    t = registration_template("african")
+    off = FT.reference_corner_offsets(t.vertices, t.faces, t.fp_positions, t.iod)
+    assert off["l"][2] < -0.04 and off["r"][2] < -0.04 and off["l"][1] > 0.01
+    t = registration_template("")
+    off = FT.reference_corner_offsets(t.vertices, t.faces, t.fp_positions, t.iod)
+    assert -0.02 < off["l"][2] < 0 and np.abs(off["l"]).max() < 0.02
+    face = make_face(17349, reference, units=FIXTURE_UNITS, one_ethnicity="african")
+    corners = [fp_index("mouth_corner_l"), fp_index("mouth_corner_r")]
+
+    def corner_error() -> float:
+        r = P.rig(_mesh(face.vertices, face.faces), reference)
+        assert r.report["frame"]["template"] == "MakeHuman default human, african"
+        return float(np.linalg.norm(r.rig.fp_positions[corners] - face.fp_true[corners], axis=1).mean() / face.iod_true)
+
+    with_offsets = corner_error()
+    monkeypatch.setattr(FT, "CORNER_OFFSET_SHARE", np.zeros(3))  # the corners where the rule finds them
+    assert with_offsets < corner_error() - 0.03
+
+
 def test_a_short_wide_face_is_fitted_its_proportions_from_more_than_one_start(reference, monkeypatch):
     """An old asian face, short and wide (seed16688): the per-axis fit from the similarity stops at
     1.02 along y (residual 0.0187 IOD), the whole mouth 0.16 IOD low; from the start at 1.3 it finds
