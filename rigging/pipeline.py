@@ -107,8 +107,9 @@ LOCK_AFTER_ROUNDS = 6
 #: re-anchoring always from stiffness 100, 1.57 / 2.75 / 4.71 % in two more rounds.)
 #: The schedule ((stiffness, anchor weight, rounds) as rigging.refine.NICP_SCHEDULE), from where
 #: the refinement got to (the stiffness still measures the deformation from the rest shape).
-#: Locking after 6 rounds instead of after all 10 (and running this schedule then instead of after
-#: the other 4): 16 rounds instead of 20 where it re-anchors (most generated faces). Measured on 480
+#: Earlier, with the schedule from the stiffest (10 rounds): locking after 6 rounds instead of after
+#: all 10 (and running this schedule then instead of after the other 4): 16 rounds instead of 20
+#: where it re-anchors (most generated faces then; 14 now, on every face with a locked FP). Measured on 480
 #: fresh targets (seeds 15500-15539 and the bench's 12000-12039, 6 variants each): FP median 2.21
 #: -> 2.22 %, 1.71 -> 1.74 % and 1.86 -> 1.86 %, p90 3.07 -> 3.05 %, 2.44 -> 2.44 % and 2.93 ->
 #: 2.94 %, paired mean +0.002 % on each set; weight error +0.0002, 0 and +0.0001; lip bleed 106 ->

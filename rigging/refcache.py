@@ -7,11 +7,12 @@ closest-point index of its surface, the mouth-open unit's motion, the other regi
 samples for the face search (:class:`rigging.pipeline._RefCache`). Building them takes
 about 0.3 s on this project's 2-core machine, as long as rigging a 12k-triangle face, and a
 command-line run is a fresh process that would build them every time. So the first process
-writes them here and the next ones read them (about 20 ms).
+writes them here and the next ones map them (about 9 ms).
 
 The file's name holds a key over everything they are computed from: the reference's arrays, the
 image size, the source of every module of :mod:`rigging`, the data files the reference's arrays do
-not hold (:data:`_DATA_FILES`) and the versions of numpy, scipy and scikit-image (k-d trees are stored as their points and built again). A change to any of those
+not hold (:data:`_DATA_FILES`) and the versions of numpy, scipy and scikit-image (k-d trees are
+stored as their points and built again). A change to any of those
 writes a new file (the oldest beyond :data:`KEEP_FILES` are removed); a file that cannot be read is
 ignored and written again.
 
