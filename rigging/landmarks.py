@@ -73,6 +73,15 @@ class Landmarks:
 #: (the smaller singular value of their spread at least this share of the larger, on both
 #: images), the warp is the least-squares similarity of the pairs.
 PAPER_SPAN_SHARE = 0.2
+#: A step whose segmentation is a single region on either image (the coarsest one, a Gaussian of
+#: 0.35 IOD, on most faces) matches by the mutual criterion whatever the warp: its pair is the two
+#: images' broad maxima, which on some faces are not the same feature (0.5-0.6 IOD apart on seeds
+#: 17101 and 17121), and the paper method never recovered from it. Our choice: in the paper method
+#: such a step adds no landmark (the frame has already aligned the images; the robust method gates
+#: its pairs by distance instead, MAX_SHIFT_IOD). Measured on the bench's 240 targets: 8.23 / 73.5 /
+#: 114 % -> 5.50 / 10.3 / 17.4 %, the paper's error 1.24 -> 0.83; 120 fresh unturned targets
+#: (seeds 17100-17139) 5.34 / 62.3 / 116 % -> 4.84 / 8.29 / 18.9 %.
+PAPER_SKIP_SINGLE = True
 
 
 def spans(points: np.ndarray, share: float) -> bool:
@@ -180,6 +189,8 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
                                min_distance_px=int(step.min_separation * pixels_per_iod),
                                border_px=border_px, inner=tar_inner)
         si, tj = match_regions(sseg, tseg, fwd, inv)
+        if not robust and PAPER_SKIP_SINGLE and (len(sseg.seeds) < 2 or len(tseg.seeds) < 2):
+            si, tj = si[:0], tj[:0]
         ps = sseg.seeds[si].astype(np.float64)
         pt = tseg.seeds[tj].astype(np.float64)
         if robust and len(ps):

@@ -83,11 +83,29 @@ def test_paper_method_keeps_its_first_landmarks_from_shearing_the_face(reference
     from tools.evalfaces import FIXTURE_UNITS, eval_set
 
     face = next(iter(eval_set([1], ["retessellated/cm_moved"], reference=reference, units=FIXTURE_UNITS)))
+    monkeypatch.setattr(LM, "PAPER_SKIP_SINGLE", False)  # the coarsest step's pair taken, as it was then
     r = rig(_mesh(face.vertices, face.faces), reference, method="paper")
     assert r.report["landmarks"] > 30 and _err(r.rig.fp_positions, face.fp_true) < 0.12
     monkeypatch.setattr(LM, "PAPER_SPAN_SHARE", 0.0)  # the spline from the first three pairs on
     r = rig(_mesh(face.vertices, face.faces), reference, method="paper")
     assert r.report["landmarks"] < 15 and _err(r.rig.fp_positions, face.fp_true) > 0.5
+
+
+def test_paper_method_takes_no_landmark_from_a_single_region(faces, reference, monkeypatch):
+    """seed1: the coarsest step segments each image into one region, and the mutual criterion
+    pairs their broad maxima whatever the warp; on this face they are different features and the
+    paper method's FPs went 0.7 IOD astray. Such a step adds no landmark
+    (rigging.landmarks.PAPER_SKIP_SINGLE)."""
+    import rigging.landmarks as LM
+    from rigging.pipeline import rig
+    from tools.evalfaces import FIXTURE_UNITS, make_face
+
+    face = make_face(1, reference, units=FIXTURE_UNITS)
+    r = rig(_mesh(face.vertices, face.faces), reference, method="paper")
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.12
+    monkeypatch.setattr(LM, "PAPER_SKIP_SINGLE", False)
+    r = rig(_mesh(face.vertices, face.faces), reference, method="paper")
+    assert _err(r.rig.fp_positions, face.fp_true) > 0.4
 
 
 @pytest.mark.parametrize("angle_deg", [20.0])
