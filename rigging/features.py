@@ -550,16 +550,24 @@ def reference_corner_offsets(vertices: np.ndarray, faces: np.ndarray, fp: np.nda
     """Side ("l", "r") -> the reference's own mouth corner FP minus the corner this module finds on
     it (:func:`corner_from_line`, from its own FPs), (3,) in IOD; None where it finds none."""
     v, f, fp = np.asarray(vertices, np.float64), np.asarray(faces, np.int64), np.asarray(fp, np.float64)
-    out: dict[str, np.ndarray | None] = {"l": None, "r": None}
     img, _, line = _mouth_view(v, f, fp, iod)
     if line is None:
-        return out
+        return {"l": None, "r": None}
     _, rows, ends = line
+    return {side: None if p is None else (fp[fp_index(f"mouth_corner_{side}")] - p) / iod
+            for side, p in _line_corners(img, rows, ends, fp, iod).items()}
+
+
+def _line_corners(img: MouthImage, rows: np.ndarray, ends: np.ndarray, fp: np.ndarray, iod: float
+                  ) -> dict[str, np.ndarray | None]:
+    """Side ("l", "r") -> the corner at the lip line's end on that side (:func:`corner_from_line`),
+    where it lies within :data:`CORNER_MAX_MOVE_IOD` of ``fp``'s corner; None elsewhere."""
+    out: dict[str, np.ndarray | None] = {}
     for side, sgn, end in (("l", 1.0, ends[1]), ("r", -1.0, ends[0])):
         k = fp_index(f"mouth_corner_{side}")
         p = corner_from_line(img, rows, end, sgn, iod)
-        if np.isfinite(p).all() and np.linalg.norm(p[:2] - fp[k, :2]) < CORNER_MAX_MOVE_IOD * iod:
-            out[side] = (fp[k] - p) / iod
+        ok = np.isfinite(p).all() and np.linalg.norm(p[:2] - fp[k, :2]) < CORNER_MAX_MOVE_IOD * iod
+        out[side] = p if ok else None
     return out
 
 
@@ -630,10 +638,9 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
             if info is not None:
                 info["mouth_shift"] = float(shift)
     corner = {}
-    for side, sgn, end in (("l", 1.0, ends[1]), ("r", -1.0, ends[0])):
+    for side, p in _line_corners(img, rows, ends, fp, iod).items():
         k = fp_index(f"mouth_corner_{side}")
-        p = corner_from_line(img, rows, end, sgn, iod)
-        if np.isfinite(p).all() and np.linalg.norm(p[:2] - fp[k, :2]) < CORNER_MAX_MOVE_IOD * iod:
+        if p is not None:
             if corner_offsets is not None and corner_offsets.get(side) is not None:
                 p = p + CORNER_OFFSET_SHARE * np.asarray(corner_offsets[side]) * iod
             fp[k] = p

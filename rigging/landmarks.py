@@ -188,9 +188,10 @@ def find_landmarks(src: DepthImage, tar: DepthImage, *, pixels_per_iod: float,
         tseg = watershed_seeds(timg, tar.mask, seeds=step.seeds,
                                min_distance_px=int(step.min_separation * pixels_per_iod),
                                border_px=border_px, inner=tar_inner)
-        si, tj = match_regions(sseg, tseg, fwd, inv)
         if not robust and PAPER_SKIP_SINGLE and (len(sseg.seeds) < 2 or len(tseg.seeds) < 2):
-            si, tj = si[:0], tj[:0]
+            si = tj = np.zeros(0, np.int64)  # a single region matches whatever the warp
+        else:
+            si, tj = match_regions(sseg, tseg, fwd, inv)
         ps = sseg.seeds[si].astype(np.float64)
         pt = tseg.seeds[tj].astype(np.float64)
         if robust and len(ps):

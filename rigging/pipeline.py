@@ -158,11 +158,7 @@ def _face_edge_iod(v: np.ndarray, f: np.ndarray, face_points: np.ndarray, iod: f
     ``face_points`` (the target's face, wherever the mesh goes on: a neck, a body)."""
     lo, hi = face_points.min(0), face_points.max(0)
     inb = ((v >= lo) & (v <= hi)).all(1)
-    t = f[inb[f[:, 0]]]
-    if len(t) == 0:
-        return 0.0
-    e = np.linalg.norm(v[t] - v[np.roll(t, 1, axis=1)], axis=2)
-    return float(np.median(e) / iod)
+    return median_edge_length(v, f[inb[f[:, 0]]]) / iod
 
 
 #: Weight of the eye openings' rim anchors in the refinement (rigging.eyes; 0: off), as the
