@@ -141,15 +141,31 @@ REFINE_SCHEDULE = ((100.0, 0.0, 2), (30.0, 0.0, 2), (10.0, 0.0, 2), (3.0, 0.0, 2
 #: 5k (0.063) 1.72 / 1.73 / 1.77 %; the undecimated faces (0.047) 1.39 / 1.51 / 1.63 %.
 STIFFNESS_FLOOR_EDGES = (0.065, 0.10)
 STIFFNESS_FLOOR_MAX = 10.0
+#: A fine target slides too: a flat subdivision of MakeHuman's mesh (the same surface, edges 0.013-
+#: 0.015 IOD) put its brows, cheeks and chin 1-2 % further off than the mesh it subdivides. The
+#: floor also grows as the edges shorten, from none at STIFFNESS_FLOOR_FINE_EDGES[0] to
+#: STIFFNESS_FLOOR_MAX at [1] and below (log-linearly between), so MakeHuman's resolution is
+#: unchanged. Measured on fresh faces subdivided to 100k triangles, median FP error with a floor of
+#: 0 / 3 / 10: seeds 17431-17440 2.10 / 2.02 / 2.00 % (brows 1.45 / 1.13 / 0.92, cheeks 1.70 /
+#: 1.37 / 1.11); seeds 17470-17489 (in mm, moved) 1.95 / - / 1.90 %, 15 better and 5 worse,
+#: weight error 0.0433 -> 0.0423. A floor at MakeHuman's resolution measured worse there (seeds
+#: 17450-17469, base, face mask, re-tessellated: 1.66 / 1.67 / 1.76 %; the re-tessellated ones
+#: alone 0.04 better).
+STIFFNESS_FLOOR_FINE_EDGES = (0.03, 0.015)
 
 
 def stiffness_floor(edge_iod: float) -> float:
     """The refinement's least stiffness for a target whose edges at the face are ``edge_iod`` (IOD)
-    long (:data:`STIFFNESS_FLOOR_EDGES`): 0 (no floor) up to the first edge length."""
+    long (:data:`STIFFNESS_FLOOR_EDGES`, :data:`STIFFNESS_FLOOR_FINE_EDGES`): 0 (no floor) between
+    the fine side's first edge length and the coarse side's."""
     e0, e1 = STIFFNESS_FLOOR_EDGES
-    if not edge_iod > e0:
+    f0, f1 = STIFFNESS_FLOOR_FINE_EDGES
+    if edge_iod > e0:
+        share = min(1.0, (edge_iod - e0) / (e1 - e0))
+    elif edge_iod < f0:
+        share = min(1.0, (f0 - edge_iod) / (f0 - f1))
+    else:
         return 0.0
-    share = min(1.0, (edge_iod - e0) / (e1 - e0))
     return float(STIFFNESS_FLOOR_MAX ** share)
 
 

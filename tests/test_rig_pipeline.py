@@ -295,6 +295,25 @@ def test_a_coarse_face_is_refined_no_suppler_than_its_triangles_allow(faces, ref
     assert P.stiffness_floor(0.05) == 0.0 and P.stiffness_floor(0.2) == P.STIFFNESS_FLOOR_MAX
 
 
+def test_a_fine_face_is_refined_with_a_floor_too(reference, monkeypatch):
+    """A face flatly subdivided to 100k triangles (the same surface, edges at the face about 0.014
+    IOD): the refinement's stiffness keeps a floor on the fine side too, and its FPs land closer
+    than with the supple last rounds (1.30 against 1.57 % of the IOD on seed17435)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    assert P.stiffness_floor(0.035) == 0.0 and P.stiffness_floor(0.005) == P.STIFFNESS_FLOOR_MAX
+    assert 1.0 < P.stiffness_floor(0.0225) < P.STIFFNESS_FLOOR_MAX
+    face = next(iter(eval_set([17435], ["subdivided_100k/m"], reference=reference, units=())))
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["stiffness_floor"] > 5
+    with_floor = _err(r.rig.fp_positions, face.fp_true)
+    monkeypatch.setattr(P, "STIFFNESS_FLOOR_MAX", 1.0)
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert with_floor < _err(r.rig.fp_positions, face.fp_true) - 0.001
+    assert with_floor < 0.02
+
+
 @pytest.mark.parametrize("seed, variant, wide", [(12017, "shoulders/mm_moved", 3), (16281, "shoulders/mm_rotated", 0),
                                                  (16229, "body/cm_rotated", 3), (16277, "body/m_moved", 10)])
 def test_a_babys_bust_or_body_is_searched_for_with_a_template_of_its_age(reference, seed, variant, wide):
