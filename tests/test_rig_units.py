@@ -76,6 +76,8 @@ def test_rasterizer_gives_the_same_image_whatever_its_chunks(monkeypatch):
         d2, t2 = rasterize_depth(v, f, ((-1.0, 1.0), (-1.0, 1.0)), size)
         np.testing.assert_array_equal(t2, t1)
         np.testing.assert_array_equal(d2, d1)
+
+
 def test_paper_warp_is_a_similarity_until_the_landmarks_spread():
     """The paper method's pixel warp (rigging.landmarks, robust=False): three landmarks along a
     line (the coarse steps' midline seeds) leave a thin-plate spline's affine part undetermined
