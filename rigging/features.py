@@ -734,6 +734,87 @@ def lock_chin(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     return fp, True
 
 
+#: The chin by where the midline turns under: below the lower lip's midpoint, past the mentolabial
+#: fold (the deepest point within FOLD_RANGE_IOD below the lip) and the chin's most anterior point
+#: below it, the first row of the midline profile whose skin faces down by more than this angle
+#: (degrees; the slope over CHIN_SLOPE_IOD above and below; or where the skin ends: a neck far
+#: behind, a mask's border), searched down to CHIN_TURN_END_IOD below the lip, ...
+CHIN_TURN_DEG = 30.0
+CHIN_SLOPE_IOD = 0.02
+CHIN_TURN_END_IOD = 1.2
+#: ... gives the chin at the share of that drop that the template's own chin lies at (each
+#: template calibrates it on itself, :func:`reference_chin_share`), where that lies within this
+#: distance (IOD) of the registration's chin and farther than CHIN_TURN_MIN_MOVE_IOD from it (where
+#: they agree, the registration's is the more precise).
+CHIN_TURN_MAX_MOVE_IOD = 0.3
+CHIN_TURN_MIN_MOVE_IOD = 0.06
+
+
+def chin_turn(vertices: np.ndarray, faces: np.ndarray, lip_lower: np.ndarray, iod: float
+              ) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """Where the skin below ``lip_lower`` (the lower lip's midpoint, reference frame) turns under
+    the chin: (its drop below the lip in IODs, the profile's heights, its depths), or None where
+    the profile shows no fold, no chin or no turn (:data:`CHIN_TURN_DEG`)."""
+    top, bottom = lip_lower[1], lip_lower[1] - CHIN_TURN_END_IOD * iod
+    z = vertical_profile(vertices, faces, lip_lower[0], top, bottom, iod)
+    if z is None:
+        return None
+    h = len(z)
+    y = top - (np.arange(h) + 0.5) * PIXEL_IOD * iod
+    drop = (lip_lower[1] - y) / iod
+    seen = np.isfinite(z)
+    fold = np.flatnonzero(seen & (drop >= FOLD_RANGE_IOD[0]) & (drop <= FOLD_RANGE_IOD[1]))
+    if len(fold) < 3:
+        return None
+    i_fold = int(fold[np.argmin(z[fold])])
+    # the chin's front: the most anterior point below the fold, before the skin first ends
+    ends = np.flatnonzero(~seen[i_fold:])
+    stop = i_fold + (int(ends[0]) if len(ends) else h - i_fold)
+    if stop - i_fold < 3:
+        return None
+    i_front = i_fold + int(np.argmax(z[i_fold:stop]))
+    k = max(1, int(round(CHIN_SLOPE_IOD / PIXEL_IOD)))
+    i = np.arange(h)
+    lo, hi = np.maximum(i - k, 0), np.minimum(i + k, h - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = (z[lo] - z[hi]) / (y[lo] - y[hi])  # dz/dy: the skin faces down where z grows upward
+    turned = (~seen | ~np.isfinite(slope) | (slope > np.tan(np.radians(CHIN_TURN_DEG)))) & (i > i_front)
+    if not turned.any():
+        return None
+    return float(drop[np.flatnonzero(turned)[0]]), y, z
+
+
+def reference_chin_share(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float) -> float | None:
+    """The template's own chin drop below its lower lip's midpoint over :func:`chin_turn`'s drop
+    there, or None where the rule finds no turn on it."""
+    fp = np.asarray(fp, np.float64)
+    lm, ch = fp[fp_index("lip_lower_mid")], fp[fp_index("chin")]
+    t = chin_turn(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), lm, iod)
+    if t is None or t[0] <= 0:
+        return None
+    return float((lm[1] - ch[1]) / iod / t[0])
+
+
+def lock_chin_turn(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, share: float
+                   ) -> tuple[np.ndarray, bool]:
+    """Move the chin FP to ``share`` (:func:`reference_chin_share`) of the way down to where the
+    skin below the lower lip turns under the chin (:func:`chin_turn`), on the midline profile;
+    returns (fp copy, moved)."""
+    fp = np.array(fp, dtype=np.float64)
+    lm = fp[fp_index("lip_lower_mid")]
+    t = chin_turn(vertices, faces, lm, iod)
+    if t is None:
+        return fp, False
+    drop, y, z = t
+    yc = lm[1] - share * drop * iod
+    ok = np.isfinite(z)
+    p = np.array([lm[0], yc, float(np.interp(-yc, -y[ok], z[ok]))])
+    if not CHIN_TURN_MIN_MOVE_IOD * iod < np.linalg.norm(p - fp[fp_index("chin")]) < CHIN_TURN_MAX_MOVE_IOD * iod:
+        return fp, False
+    fp[fp_index("chin")] = p
+    return fp, True
+
+
 #: Jaw search: straight below the mouth corner, from this drop below it (past the mentolabial fold) ...
 JAW_START_IOD = 0.15
 #: ... down to this drop, the first point where the skin faces down by more than 45 degrees.
@@ -770,8 +851,10 @@ def lock_jaw(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float
 
 def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float, *,
                   info: dict | None = None, line_offset: float | None = None,
-                  corner_offsets: dict | None = None) -> tuple[np.ndarray, dict[str, bool]]:
-    """All the rules of this module in turn (see :func:`lock_mouth_features`, :func:`lock_chin`).
+                  corner_offsets: dict | None = None, chin_share: float | None = None
+                  ) -> tuple[np.ndarray, dict[str, bool]]:
+    """All the rules of this module in turn (see :func:`lock_mouth_features`, :func:`lock_chin`,
+    :func:`lock_chin_turn`: with the template's ``chin_share``).
 
     Returns (fp (30, 3) copy with the found FPs moved, not yet snapped; dict FP name -> moved).
     """
@@ -786,6 +869,14 @@ def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
             found[n] = True
     if LOCK_CHIN:
         fp, found["chin"] = lock_chin(vertices, faces, fp, iod)
+    elif LOCK_CHIN_TURN and chin_share is not None:
+        before = fp[fp_index("chin"), 1]
+        fp, moved = lock_chin_turn(vertices, faces, fp, iod, chin_share)
+        if moved:
+            found["chin"] = True
+            for n in JAW_FOLLOWS_CHIN:
+                fp[fp_index(n), 1] += fp[fp_index("chin"), 1] - before
+                found[n] = True
     if LOCK_JAW:
         for side in ("l", "r"):
             # a jaw point that followed the mouth stays locked where the jaw rule finds nothing
@@ -800,6 +891,19 @@ FOLLOW_MOUTH: tuple[str, ...] = ("chin", "jaw_l", "jaw_r")
 #: Whether the chin rule runs: off, measured worse on the dev faces (median 2.6 -> 3.3 % IOD: the
 #: most anterior point of a flat chin moves with small pitch errors of the frame).
 LOCK_CHIN = False
+#: Whether the chin goes where the midline turns under it (:func:`lock_chin_turn`) ... The
+#: registration follows a long or receding chin poorly (on fresh faces, seeds 17700-17739, a
+#: quarter of the chins 6-24 % of the IOD too high); the rule alone put them 1.1 % off in height at
+#: the median (the registration 1.8 %), but on faces the registration got right it was the less
+#: precise (seeds 17780-17809: chin 0.41 -> 0.90 % at the median), hence CHIN_TURN_MIN_MOVE_IOD.
+#: Measured on 180 fresh targets (seeds 17740-17769 x the bench's 6 variants): 1.72 / 2.63 / 3.26
+#: -> 1.69 / 2.49 / 3.26 % (median / p90 / max), 32 better, none worse; on 180 others (17780-17809)
+#: 5 better, 2 worse (mean -0.006 %); on 120 faces of stronger shapes (shape strength 1.4, seeds
+#: 17650-17679 x 4 variants) 2.24 / 4.05 / 6.55 -> 2.15 / 3.49 / 6.65 %.
+LOCK_CHIN_TURN = True
+#: ... and which FPs move up or down with it (measured with an early form of the rule, applied
+#: on every face, on the first 180 targets above: 1.66 % at the median with them, 1.72 % without).
+JAW_FOLLOWS_CHIN: tuple[str, ...] = ("jaw_l", "jaw_r")
 #: Whether the jaw rule runs: off. It was measured better on early dev faces (median 3.9 -> 3.5 %
 #: IOD left, 4.2 -> 4.1 % right), when the registration put the jaw worse than now; on fresh faces
 #: the registration's jaw points are the nearer (seeds 17100-17139, base: jaw 2.91 -> 0.98 and 1.33
@@ -808,5 +912,5 @@ LOCK_CHIN = False
 #: it). A jaw point still follows a mouth moved onto its lip line (FOLLOW_MOUTH).
 LOCK_JAW = False
 
-__all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "vertical_profile", "render_mouth", "crease_strength", "trace_lip_line", "reference_line_offset", "reference_corner_offsets", "corner_from_line",
+__all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "vertical_profile", "render_mouth", "crease_strength", "trace_lip_line", "reference_line_offset", "reference_corner_offsets", "reference_chin_share", "lock_chin_turn", "chin_turn", "corner_from_line",
            "lip_points", "MouthImage"]

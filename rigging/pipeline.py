@@ -32,7 +32,7 @@ from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.eyes import find_eye_rims, rim_anchors
-from rigging.features import lock_features, reference_corner_offsets, reference_line_offset
+from rigging.features import lock_features, reference_chin_share, reference_corner_offsets, reference_line_offset
 from rigging.frame import (AXIS_STARTS, FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales,
                            frontal_view_bounds, make_template, scale_templates)
 from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
@@ -152,6 +152,10 @@ STIFFNESS_FLOOR_MAX = 10.0
 #: 17450-17469, base, face mask, re-tessellated: 1.66 / 1.67 / 1.76 %; the re-tessellated ones
 #: alone 0.04 better).
 STIFFNESS_FLOOR_FINE_EDGES = (0.03, 0.015)
+#: The chin rule (rigging.features.lock_chin_turn) reads the midline's slope: on a coarser mesh
+#: (edges at the face, IOD) its facets make the slope (seeds 17740-17769 decimated to 2k
+#: triangles: 30 faces +0.28 % at the mean, the chin up to 82 % off), so it is not used there.
+CHIN_TURN_MAX_EDGE_IOD = 0.065
 
 
 def stiffness_floor(edge_iod: float) -> float:
@@ -309,7 +313,7 @@ class _RefCache:
         eye openings, the face template at every search scale, the source side of every step of
         the default descriptor sequence, the closest-point index (so that the whole of it can be
         stored, :mod:`rigging.refcache`)."""
-        _ = (self.line_offset, self.corner_offsets, self.eye_rims, self.projector, self.patch, self.mouth_gaps,
+        _ = (self.line_offset, self.corner_offsets, self.chin_share, self.eye_rims, self.projector, self.patch, self.mouth_gaps,
              self.alternative_samples)
         scale_templates(self.template)
         source_steps(self.depth, self.pixels_per_iod, DEFAULT_SEQUENCE, self.descriptor_cache)
@@ -341,6 +345,12 @@ class _RefCache:
         """The reference's own mouth corners minus those the corner rule finds on it
         (:func:`rigging.features.reference_corner_offsets`)."""
         return reference_corner_offsets(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
+
+    @functools.cached_property
+    def chin_share(self) -> float | None:
+        """The reference's own chin drop over where its chin turns under
+        (:func:`rigging.features.reference_chin_share`)."""
+        return reference_chin_share(self.ref.vertices, self.ref.faces, self.ref.fp_positions, self.iod)
 
     @functools.cached_property
     def eye_rims(self) -> dict:
@@ -838,7 +848,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         x0 = fv if not mouth_open else fv + mouth_open * rc.mouth_open[np.unique(ref.faces[f_ids])]
         # The eye openings' rims, found on both, hold the lids' margins together (rigging.eyes) in
         # the refinement's last rounds: the first ones put the reference's rims near the target's.
-        floor = stiffness_floor(_face_edge_iod(v, fs, near_to, iod))
+        edge_iod = _face_edge_iod(v, fs, near_to, iod)
+        floor = stiffness_floor(edge_iod)
         refine_schedule = tuple((max(a, floor), b, k) for a, b, k in REFINE_SCHEDULE)
         anchored_schedule = tuple((max(a, floor), b, k) for a, b, k in ANCHORED_SCHEDULE)
         k_last = refine_schedule[-1][2]
@@ -860,7 +871,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             fp_lock, locked = fp_est, {}
         else:
             fp_lock, locked = lock_features(v, fs, fp_est, iod, info=feature_info, line_offset=rc.line_offset,
-                                            corner_offsets=rc.corner_offsets)
+                                            corner_offsets=rc.corner_offsets,
+                                            chin_share=rc.chin_share if edge_iod < CHIN_TURN_MAX_EDGE_IOD else None)
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         locked_pos = tloc.query(fp_lock[moved])[0] if len(moved) else np.zeros((0, 3))
         reanchor = bool(len(moved))

@@ -336,6 +336,35 @@ def test_reference_keeps_its_own_fps():
     assert err[others].max() < 1e-5  # the reference is stored in float32
 
 
+def test_chin_goes_where_the_midline_turns_under_where_the_warp_missed_it():
+    """rigging.features.lock_chin_turn on a generated face (seed17722, its truth FPs): the chin
+    estimate moved 0.15 IOD up goes back to within 5 % IOD of the truth (at the template's share,
+    0.77, of the way down to where the skin turns under), the jaw points by as much; an estimate
+    that agrees with the rule (within CHIN_TURN_MIN_MOVE_IOD) or lies far from it stays."""
+    from tools.evalfaces import default_reference, make_face
+
+    ref = default_reference()
+    share = F.reference_chin_share(ref.vertices, ref.faces, ref.fp_positions, ref.iod)
+    assert 0.7 < share < 0.85
+    face = make_face(17722, ref, units=())
+    iod = face.iod_true
+    c, jaw = fp_index("chin"), fp_index("jaw_l")
+    off = face.fp_true.copy()
+    off[[c, jaw], 1] += 0.15 * iod
+    new, found = F.lock_features(face.vertices, face.faces, off, iod, chin_share=share)
+    assert found["chin"] and found["jaw_l"]
+    assert np.linalg.norm(new[c] - face.fp_true[c]) / iod < 0.05
+    assert abs(new[jaw, 1] - face.fp_true[jaw, 1]) / iod < 0.05
+    same, found = F.lock_features(face.vertices, face.faces, face.fp_true, iod, chin_share=share)
+    assert not found.get("chin") and np.array_equal(same[c], face.fp_true[c])
+    far = face.fp_true.copy()
+    far[c, 1] += 0.5 * iod
+    same, found = F.lock_features(face.vertices, face.faces, far, iod, chin_share=share)
+    assert not found.get("chin") and np.array_equal(same[c], far[c])
+    _, found = F.lock_features(face.vertices, face.faces, off, iod)  # no share: no rule
+    assert not found.get("chin")
+
+
 def test_mouth_stage_is_fast_at_12k_triangles():
     import time
 

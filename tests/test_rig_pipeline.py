@@ -314,6 +314,25 @@ def test_a_fine_face_is_refined_with_a_floor_too(reference, monkeypatch):
     assert with_floor < 0.02
 
 
+def test_a_long_chin_is_found_where_the_registration_missed_it(reference, monkeypatch):
+    """seed17722: the registration puts the chin 24 % of the IOD too high (and the jaw points 26 %);
+    the chin rule (rigging.features.lock_chin_turn) finds it within 6 % and the jaw follows."""
+    import rigging.features as FT
+    import rigging.pipeline as P
+    from rigging.rig import fp_index
+    from tools.evalfaces import make_face
+
+    face = make_face(17722, reference, units=())
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    e = np.linalg.norm(r.rig.fp_positions - face.fp_true, axis=1) / face.iod_true
+    monkeypatch.setattr(FT, "LOCK_CHIN_TURN", False)
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    e_off = np.linalg.norm(r.rig.fp_positions - face.fp_true, axis=1) / face.iod_true
+    c = fp_index("chin")
+    assert e[c] < 0.06 and e_off[c] > 0.15
+    assert e.mean() < 0.025 and e.mean() < e_off.mean() - 0.01
+
+
 @pytest.mark.parametrize("seed, variant, wide", [(12017, "shoulders/mm_moved", 3), (16281, "shoulders/mm_rotated", 0),
                                                  (16229, "body/cm_rotated", 3), (16277, "body/m_moved", 10)])
 def test_a_babys_bust_or_body_is_searched_for_with_a_template_of_its_age(reference, seed, variant, wide):
