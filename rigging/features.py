@@ -745,9 +745,14 @@ CHIN_TURN_END_IOD = 1.2
 #: ... gives the chin at the share of that drop that the template's own chin lies at (each
 #: template calibrates it on itself, :func:`reference_chin_share`), where that lies within this
 #: distance (IOD) of the registration's chin and farther than CHIN_TURN_MIN_MOVE_IOD from it (where
-#: they agree, the registration's is the more precise).
+#: they agree, the registration's is the more precise), and below it (CHIN_TURN_DOWN_ONLY): the
+#: registration's misses are chins too high (a stiff refinement does not stretch to a long chin),
+#: while a chin the rule puts higher is its own miss (a full lower lip's fold read as the turn: 60
+#: fresh african faces, seeds 17830-17844 x 4 variants, 5 better and 11 worse in either direction,
+#: 5 better and none worse moving down only).
 CHIN_TURN_MAX_MOVE_IOD = 0.3
 CHIN_TURN_MIN_MOVE_IOD = 0.06
+CHIN_TURN_DOWN_ONLY = True
 
 
 def chin_turn(vertices: np.ndarray, faces: np.ndarray, lip_lower: np.ndarray, iod: float
@@ -810,6 +815,8 @@ def lock_chin_turn(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod:
     ok = np.isfinite(z)
     p = np.array([lm[0], yc, float(np.interp(-yc, -y[ok], z[ok]))])
     if not CHIN_TURN_MIN_MOVE_IOD * iod < np.linalg.norm(p - fp[fp_index("chin")]) < CHIN_TURN_MAX_MOVE_IOD * iod:
+        return fp, False
+    if CHIN_TURN_DOWN_ONLY and not p[1] < fp[fp_index("chin"), 1]:
         return fp, False
     fp[fp_index("chin")] = p
     return fp, True
@@ -897,9 +904,11 @@ LOCK_CHIN = False
 #: the median (the registration 1.8 %), but on faces the registration got right it was the less
 #: precise (seeds 17780-17809: chin 0.41 -> 0.90 % at the median), hence CHIN_TURN_MIN_MOVE_IOD.
 #: Measured on 180 fresh targets (seeds 17740-17769 x the bench's 6 variants): 1.72 / 2.63 / 3.26
-#: -> 1.69 / 2.49 / 3.26 % (median / p90 / max), 32 better, none worse; on 180 others (17780-17809)
-#: 5 better, 2 worse (mean -0.006 %); on 120 faces of stronger shapes (shape strength 1.4, seeds
-#: 17650-17679 x 4 variants) 2.24 / 4.05 / 6.55 -> 2.15 / 3.49 / 6.65 %.
+#: -> 1.69 / 2.49 / 3.26 % (median / p90 / max), 28 better, none worse (mean -0.087 %); on 180
+#: others (17780-17809) none changed; 80 children of 11 years (17810-17829 x 4 variants) 1.78 /
+#: 2.66 / 4.02 -> 1.71 / 2.59 / 4.02 %, 8 better, 2 worse; 60 african faces 1.40 -> 1.38 %, 5
+#: better, none worse. Before the rule moved chins down only: 120 faces of stronger shapes (shape
+#: strength 1.4, seeds 17650-17679 x 4 variants) 2.24 / 4.05 / 6.55 -> 2.15 / 3.49 / 6.65 %.
 LOCK_CHIN_TURN = True
 #: ... and which FPs move up or down with it (measured with an early form of the rule, applied
 #: on every face, on the first 180 targets above: 1.66 % at the median with them, 1.72 % without).

@@ -340,7 +340,7 @@ def test_chin_goes_where_the_midline_turns_under_where_the_warp_missed_it():
     """rigging.features.lock_chin_turn on a generated face (seed17722, its truth FPs): the chin
     estimate moved 0.15 IOD up goes back to within 5 % IOD of the truth (at the template's share,
     0.77, of the way down to where the skin turns under), the jaw points by as much; an estimate
-    that agrees with the rule (within CHIN_TURN_MIN_MOVE_IOD) or lies far from it stays."""
+    that agrees with the rule (within CHIN_TURN_MIN_MOVE_IOD), lies far from it or below it stays."""
     from tools.evalfaces import default_reference, make_face
 
     ref = default_reference()
@@ -357,10 +357,11 @@ def test_chin_goes_where_the_midline_turns_under_where_the_warp_missed_it():
     assert abs(new[jaw, 1] - face.fp_true[jaw, 1]) / iod < 0.05
     same, found = F.lock_features(face.vertices, face.faces, face.fp_true, iod, chin_share=share)
     assert not found.get("chin") and np.array_equal(same[c], face.fp_true[c])
-    far = face.fp_true.copy()
-    far[c, 1] += 0.5 * iod
-    same, found = F.lock_features(face.vertices, face.faces, far, iod, chin_share=share)
-    assert not found.get("chin") and np.array_equal(same[c], far[c])
+    for dy in (0.5, -0.15):  # far above; below (the rule only moves a chin down)
+        far = face.fp_true.copy()
+        far[c, 1] += dy * iod
+        same, found = F.lock_features(face.vertices, face.faces, far, iod, chin_share=share)
+        assert not found.get("chin") and np.array_equal(same[c], far[c])
     _, found = F.lock_features(face.vertices, face.faces, off, iod)  # no share: no rule
     assert not found.get("chin")
 
