@@ -313,8 +313,8 @@ class _RefCache:
         eye openings, the face template at every search scale, the source side of every step of
         the default descriptor sequence, the closest-point index (so that the whole of it can be
         stored, :mod:`rigging.refcache`)."""
-        _ = (self.line_offset, self.corner_offsets, self.chin_share, self.eye_rims, self.projector, self.patch, self.mouth_gaps,
-             self.alternative_samples)
+        _ = (self.line_offset, self.corner_offsets, self.chin_share, self.eye_rims, self.projector, self.patch,
+             self.mouth_gaps, self.alternative_samples)
         scale_templates(self.template)
         source_steps(self.depth, self.pixels_per_iod, DEFAULT_SEQUENCE, self.descriptor_cache)
 
