@@ -16,12 +16,16 @@ frame (the face looks down +Z, +Y up):
   finds on the template (:func:`reference_corner_offsets`, :data:`CORNER_OFFSET_SHARE`);
 * jaw points: straight below the (locked) mouth corner, the first skin facing down by more than
   45 degrees (:func:`lock_jaw`; off by default, :data:`LOCK_JAW`);
+* chin: where the midline below the lower lip turns under the chin, at the template's own share
+  of that drop (:func:`lock_chin_turn`, :func:`reference_chin_share`), only where the warp left
+  the chin clearly higher (:data:`CHIN_TURN_MIN_MOVE_IOD`); the jaw points move with it
+  (:data:`JAW_FOLLOWS_CHIN`);
 * lip halfway points: moved by half their corner's correction (:data:`FOLLOW_CORNER`); the
   reference's own rule (most anterior point of the lip, :func:`lip_points`) and a chin rule
   (:func:`lock_chin`) are here but off, measured worse (:data:`LOCK_LIPS`, :data:`LOCK_CHIN`).
 
-A rule only moves an FP when its feature is clearly found near the warp's estimate; otherwise the
-warp's estimate stays.
+A rule only moves an FP when its feature is clearly found near the warp's estimate (the chin's:
+within :data:`CHIN_TURN_MAX_MOVE_IOD`); otherwise the warp's estimate stays.
 
 All lengths are fractions of the reference IOD, since the target is in the reference frame.
 """
