@@ -187,14 +187,16 @@ def baseline_nricp(ref: Rig, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, 
 def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
     from tools.evalfaces import FIXTURE_UNITS
 
-    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "deform4": [], "bleed": [], "contact": [], "time": [], "names": [], "per_fp": []} for m in methods}
+    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "deform4": [], "bleed": [], "contact": [], "time": [], "names": [], "per_fp": [], "no_face": []} for m in methods}
     for face in faces:
         mesh = Mesh(face.vertices, face.faces)
         for m in methods:
             t = time.perf_counter()
             if m in ("paper", "full"):
-                r = rig(mesh, ref, method=m)
+                # forced: a face the check would refuse is counted (print_accuracy), not dropped
+                r = rig(mesh, ref, method=m, force=True)
                 fp, dense = r.rig.fp_positions, r.rig.dense_weights()
+                res[m]["no_face"].append(any("may not be a face" in w for w in r.report["warnings"]))
             elif m == "similarity":
                 fp, dense = baseline_similarity(ref, face.vertices, face.faces)
             else:
@@ -227,6 +229,8 @@ def print_accuracy(res) -> None:
               f"{int(np.sum(e['bleed'])):>9d} {int(np.sum(e['contact'])):>8d} {np.median(e['time']):>7.2f}")
     worst = {m: e["names"][int(np.argmax(e["fp"]))] for m, e in res.items()}
     print("worst face per method:", worst)
+    print("taken for no face (rigging.pipeline's face check; forced here):",
+          {m: int(np.sum(e["no_face"])) for m, e in res.items() if e["no_face"]})
 
 
 def print_per_fp(res) -> None:

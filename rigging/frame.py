@@ -145,6 +145,9 @@ def make_template(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
 
 #: Precision of the face search's transforms.
 NCC_DTYPE = np.float32
+#: A channel's variance under the template below this share of its raw second moment is the
+#: transforms' round-off (float32: a relative 1e-7 per sum, grown by the cancellation), not shape.
+NCC_FLAT_SHARE = 1e-4
 
 
 class _MaskedNCC:
@@ -199,9 +202,15 @@ class _MaskedNCC:
             stt = back(f_m * f_tt)
             sit = back(f_i * f_t)
             num = sit - si * st / n_safe
-            var_i = np.maximum(sii - si * si / n_safe, 0.0)
-            var_t = np.maximum(stt - st * st / n_safe, 0.0)
-            total += num / np.sqrt(var_i * var_t + 1e-30)
+            var_i = sii - si * si / n_safe
+            var_t = stt - st * st / n_safe
+            # A channel with no variance under the template (a flat or evenly sloped stretch: a
+            # plane's vertical gradient) has no shape to match: its score is 0, not the float32
+            # transforms' round-off over round-off (a plane scored 2e11 before). A variance under
+            # NCC_FLAT_SHARE of the channel's raw second moment is that round-off.
+            flat = (var_i <= NCC_FLAT_SHARE * np.abs(sii)) | (var_t <= NCC_FLAT_SHARE * np.abs(stt))
+            c = num / np.sqrt(np.where(flat, 1.0, var_i * var_t))
+            total += np.where(flat, 0.0, np.clip(c, -1.0, 1.0))
         return total / len(tfft.f_t), n
 
 

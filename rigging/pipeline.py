@@ -90,6 +90,42 @@ VERTEX_SAMPLES_FROM = 1500
 #: measured +0.005 % FP error, weight error +0.0018 on seeds 15920-15939 x 6 variants).
 TARGET_SAMPLE_RADIUS_IOD = 0.1
 
+#: The refinement's reverse pairs (each target sample pulls its nearest reference vertex to itself,
+#: point to point: rigging.refine.mesh_nicp's ``reverse_weight``) carry the target's vertex layout
+#: into the registration. Where the target's vertices are the reference's own (a MakeHuman mesh or a
+#: crop of one) a sample's nearest vertex is its counterpart and the pull is the correspondence;
+#: elsewhere it draws the reference tangentially toward wherever the remesher put its vertices (or
+#: the area samples lie). So: this weight where the samples are the target's vertices
+#: (VERTEX_SAMPLES_FROM) and they match the reference's, none otherwise (a decimated face's area
+#: samples; a re-tessellated or subdivided face). They match where, after the first
+#: LOCK_AFTER_ROUNDS rounds, at least VERTEX_MATCH_SHARE of the reference's face vertices lie within
+#: VERTEX_MATCH_EDGE of the target's edge length of one of its vertices, or, failing that, at least
+#: VERTEX_MATCH_SHARE_LATE after MATCH_RECHECK_ROUNDS more (with the weight until then: a face the
+#: first rounds registered loosely). Measured at the first check: MakeHuman's topology 0.054-0.51
+#: (babies' face masks the lowest), re-tessellated 0.03-0.08, subdivided 0.01-0.04; at the second,
+#: re-tessellated under 0.08, MakeHuman's 0.09-0.11 on the babies that fail it (seeds 18082,
+#: 18083). Fresh faces against the weight everywhere (seeds 17992-18021 x 6 variants, with the
+#: stiffness floor of 3 below): 1.638 -> 1.568 % at the median, 80 better, 10 worse, mean
+#: re-tessellated -0.103, decimated -0.130, subdivided -0.038 %, MakeHuman's topology unchanged
+#: (base, face mask, scan holes); weight error 0.0385 -> 0.0374. Babies (age 0, 18075-18089 x
+#: base, face mask, re-tessellated): mean -0.027 % (re-tessellated -0.145, base +0.043, face mask
+#: +0.020 %). A pull only from the samples already within a share of an edge of their vertex
+#: (point to plane beyond) lost most of the base's gain (0.25 edge: 1.353 -> 1.559 %); point to
+#: plane everywhere measured as none (base 1.726 %, re-tessellated 1.953 %).
+REVERSE_WEIGHT = 0.5
+VERTEX_MATCH_SHARE = 0.1
+VERTEX_MATCH_EDGE = 0.1
+MATCH_RECHECK_ROUNDS = 4
+VERTEX_MATCH_SHARE_LATE = 0.15
+
+
+def _vertex_match_share(x: np.ndarray, tloc: SurfaceLocator, edge: float) -> float:
+    """The share of the points ``x`` within VERTEX_MATCH_EDGE times ``edge`` (a length) of one of
+    the target's vertices."""
+    d, _ = tloc.vtree.query(x)
+    return float(np.mean(d < VERTEX_MATCH_EDGE * edge))
+
+
 #: The mouth's and jaw's FPs are locked onto the target's features (rigging.features) after this
 #: many rounds of the refinement (of REFINE_SCHEDULE's first eight, before the eye rims) ...
 LOCK_AFTER_ROUNDS = 6
@@ -138,9 +174,13 @@ REFINE_SCHEDULE = ((100.0, 0.0, 2), (30.0, 0.0, 2), (10.0, 0.0, 2), (3.0, 0.0, 2
 #: mask, shoulders, re-tessellated) are unchanged. Measured on 40 fresh faces (seeds 17100-17139)
 #: decimated to N triangles (edges at the face), median FP error with a floor of 0 / 3 / 10:
 #: 1k (0.14) 2.55 / 2.49 / 2.49 %; 2k (0.10) 2.28 / 2.19 / 2.13 %; 3k (0.08) 2.11 / 2.10 / 2.07 %;
-#: 5k (0.063) 1.72 / 1.73 / 1.77 %; the undecimated faces (0.047) 1.39 / 1.51 / 1.63 %.
+#: 5k (0.063) 1.72 / 1.73 / 1.77 %; the undecimated faces (0.047) 1.39 / 1.51 / 1.63 %. Much of
+#: that was the reverse pairs' pull to the decimated faces' area samples (REVERSE_WEIGHT), since
+#: off there: then a floor of 10 measured worse than 3 (seeds 18110-18129 and 18130-18149 x 2
+#: frames, 80 faces decimated to 2k: mean -0.033 % on each set with 3, 70 of 80 better) and 3 as
+#: none (1.783 against 1.778 % at the median, p90 2.63 against 2.60, mean -0.004 %).
 STIFFNESS_FLOOR_EDGES = (0.065, 0.10)
-STIFFNESS_FLOOR_MAX = 10.0
+STIFFNESS_FLOOR_MAX = 3.0
 #: A fine target slides too: a flat subdivision of MakeHuman's mesh (the same surface, edges 0.013-
 #: 0.015 IOD) put its brows, cheeks and chin 1-2 % further off than the mesh it subdivides. The
 #: floor also grows as the edges shorten, from none at STIFFNESS_FLOOR_FINE_EDGES[0] to
@@ -150,7 +190,9 @@ STIFFNESS_FLOOR_MAX = 10.0
 #: 1.37 / 1.11); seeds 17470-17489 (in mm, moved) 1.95 / - / 1.90 %, 15 better and 5 worse,
 #: weight error 0.0433 -> 0.0423. A floor at MakeHuman's resolution measured worse there (seeds
 #: 17450-17469, base, face mask, re-tessellated: 1.66 / 1.67 / 1.76 %; the re-tessellated ones
-#: alone 0.04 better).
+#: alone 0.04 better). Measured again with the reverse pairs' rule (REVERSE_WEIGHT, which holds
+#: most of that slide now): seeds 18150-18164 subdivided, a floor of 10 / 3: 1.651 / 1.616 %, 14 of
+#: 15 better with 3; 18150-18169, 3 / none: 1.828 / 1.823 %, p90 2.37 / 2.38 %.
 STIFFNESS_FLOOR_FINE_EDGES = (0.03, 0.015)
 #: The chin rule (rigging.features.lock_chin_turn) reads the midline's slope: on a coarser mesh
 #: (edges at the face, IOD) its facets make the slope (seeds 17740-17769 decimated to 2k
@@ -165,12 +207,10 @@ def stiffness_floor(edge_iod: float) -> float:
     e0, e1 = STIFFNESS_FLOOR_EDGES
     f0, f1 = STIFFNESS_FLOOR_FINE_EDGES
     if edge_iod > e0:
-        share = min(1.0, (edge_iod - e0) / (e1 - e0))
-    elif edge_iod < f0:
-        share = min(1.0, (f0 - edge_iod) / (f0 - f1))
-    else:
-        return 0.0
-    return float(STIFFNESS_FLOOR_MAX ** share)
+        return float(STIFFNESS_FLOOR_MAX ** min(1.0, (edge_iod - e0) / (e1 - e0)))
+    if edge_iod < f0:
+        return float(STIFFNESS_FLOOR_MAX ** min(1.0, (f0 - edge_iod) / (f0 - f1)))
+    return 0.0
 
 
 def _face_edge_iod(v: np.ndarray, f: np.ndarray, face_points: np.ndarray, iod: float) -> float:
@@ -576,7 +616,8 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     x0 = fp[fp_index("nose_tip"), 0]
     # the triangles near the three columns, once (vertical_profile selects again among them)
     v = vertices
-    near = (np.abs(v[:, 0] - x0) < (MOUTH_GAP_SIDE_IOD + 0.06) * iod) & (v[:, 1] < top + 0.06 * iod) & (v[:, 1] > top - 0.96 * iod)
+    near = ((np.abs(v[:, 0] - x0) < (MOUTH_GAP_SIDE_IOD + 0.06) * iod) & (v[:, 1] < top + 0.06 * iod)
+            & (v[:, 1] > top - 0.96 * iod))
     faces = faces[near[faces].any(1)]
     gaps = []
     for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD):
@@ -641,7 +682,8 @@ class _InverseWarp:
 def rig(target, reference: Rig | None = None, *, method: str = "full",
         progress: Callable[[str, float], None] | None = None, cancel: Callable[[], bool] | None = None,
         depth_fn: DepthFn | None = None, debug_dir=None, image_size: tuple[int, int] | None = None,
-        sequence: Sequence[DescriptorStep] = DEFAULT_SEQUENCE, projection: str | None = None) -> RigResult:
+        sequence: Sequence[DescriptorStep] = DEFAULT_SEQUENCE, projection: str | None = None,
+        force: bool = False) -> RigResult:
     """Rig ``target`` by transfer from ``reference`` (default: the built-in rig).
 
     Parameters
@@ -665,6 +707,9 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         The descriptor sequence (paper 5.1.2); add a step to add a descriptor.
     projection : {'spherical', 'closest'}, optional
         Dense projection; default spherical for ``paper``, closest for ``full``.
+    force : bool
+        Rig a mesh that does not look like a face (:func:`_no_face_reasons`) with a warning instead
+        of raising :class:`EasyrigError`.
 
     Returns
     -------
@@ -790,6 +835,14 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                         src_cache=rc.descriptor_cache, robust=not paper, keep_records=debug_dir is not None,
                         cancel=cancel)
     n_land = len(lm.src)
+    missing = _no_face_reasons(float(finfo["ncc"]), n_land)
+    if missing and not force:
+        raise EasyrigError(
+            f"{src_name}: this does not look like a face ({'; '.join(missing)}); give the mesh of a human face "
+            "(if it is one, the registration failed: --debug-dir shows where), or rig it anyway with --force "
+            "(rig(..., force=True))")
+    if missing:
+        warnings.append(f"this may not be a face ({'; '.join(missing)}); rigged anyway (force)")
     done("landmarks")
 
     # --- warps -------------------------------------------------------------------------------
@@ -800,6 +853,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     mouth_open = 0.0
     n_eyes = 0
     floor = 0.0
+    match_share = float("nan")
     if paper:
         if n_land >= 4:
             fwd = RBFWarp(lm.src, lm.tar, kernel="tps", smoothing=1e-3)
@@ -823,9 +877,11 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         near_to = approx if not mouth_open else np.vstack([approx, rp + mouth_open * rc.mouth_open[rc.icp_vertices]])
         tn_v = vertex_normals(v, fs)
         fnorm = face_normals(v, fs)  # tloc indexes fs: normals per triangle of fs
+        first_rw = REVERSE_WEIGHT  # (see REVERSE_WEIGHT)
         if len(used_s) < VERTEX_SAMPLES_FROM:
             tp, tf = surface_samples(v, fs, 4 * TARGET_SAMPLES, seed=0)
             tn = fnorm[tf]
+            first_rw = 0.0
         else:
             # Only vertices in the box of the warped face (grown by the pairing radius below) can be
             # near it: the same set as testing all of them, in the same order.
@@ -864,6 +920,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         k_lock = min(LOCK_AFTER_ROUNDS, len(head))
         xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                 tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[:k_lock]),
+                                reverse_weight=first_rw,
                                 exact_last=False)
         so_far = MeshWarp(fv, ff, xdef, cache=True)
         fp_est = tloc.query(so_far(ref.fp_positions))[0]
@@ -873,13 +930,19 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             fp_lock, locked = lock_features(v, fs, fp_est, iod, info=feature_info, line_offset=rc.line_offset,
                                             corner_offsets=rc.corner_offsets,
                                             chin_share=rc.chin_share if edge_iod < CHIN_TURN_MAX_EDGE_IOD else None)
+        # The rest of the refinement pulls the reference's vertices to the target's own (point to
+        # point) only where those are the reference's vertices (REVERSE_WEIGHT): clearly so now, or
+        # still so after the last stage's first MATCH_RECHECK_ROUNDS rounds.
+        if first_rw > 0:
+            match_share = _vertex_match_share(xdef, tloc, edge_iod * iod)
+        recheck = first_rw > 0 and match_share < VERTEX_MATCH_SHARE
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         locked_pos = tloc.query(fp_lock[moved])[0] if len(moved) else np.zeros((0, 3))
         reanchor = bool(len(moved))
         if not reanchor and k_lock < len(head):
             xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                     tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[k_lock:]),
-                                    exact_last=False, start=xdef)
+                                    exact_last=False, start=xdef, reverse_weight=first_rw)
             so_far = MeshWarp(fv, ff, xdef, cache=True)
         eye_s, eye_t = np.zeros((0, 3)), np.zeros((0, 3))
         if EYE_ANCHOR_WEIGHT > 0:
@@ -888,14 +951,22 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
             eye_s, eye_t = rim_anchors(rc.eye_rims, tar_rims, so_far)
         if reanchor:
             a_w = anchored_schedule[0][1]
-            xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, np.vstack([ref.fp_positions[moved], eye_s]),
-                                    np.vstack([locked_pos, eye_t]), iod, tar_vertex_normals=tn_v,
-                                    schedule=anchored_schedule, start=xdef,
-                                    anchor_weights=_anchor_shares(len(moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w))
+            last_src, last_tar = np.vstack([ref.fp_positions[moved], eye_s]), np.vstack([locked_pos, eye_t])
+            last_w = _anchor_shares(len(moved), len(eye_s), EYE_ANCHOR_WEIGHT / a_w)
+            last = [(a, b) for a, b, k in anchored_schedule for _ in range(k)]
         else:
-            xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, eye_s, eye_t, iod, tar_vertex_normals=tn_v,
-                                    start=xdef, schedule=tuple((a, EYE_ANCHOR_WEIGHT if len(eye_s) else b, 1)
-                                                               for a, b in tail))
+            last_src, last_tar, last_w = eye_s, eye_t, None
+            last = [(a, EYE_ANCHOR_WEIGHT if len(eye_s) else b) for a, b in tail]
+        k_check = min(MATCH_RECHECK_ROUNDS, len(last) - 1) if recheck else 0
+        if k_check > 0:
+            xdef, _ = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, last_src, last_tar, iod,
+                                tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in last[:k_check]),
+                                start=xdef, exact_last=False, reverse_weight=first_rw, anchor_weights=last_w)
+            match_share = _vertex_match_share(xdef, tloc, edge_iod * iod)
+        rest_rw = first_rw if match_share >= (VERTEX_MATCH_SHARE_LATE if k_check else VERTEX_MATCH_SHARE) else 0.0
+        xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, last_src, last_tar, iod,
+                                tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in last[k_check:]),
+                                start=xdef, reverse_weight=rest_rw, anchor_weights=last_w)
         fwd, inv = _refined_warps(fv, ff, xdef, iod)
         done("refine")
 
@@ -1006,6 +1077,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "eye_openings": int(n_eyes),
         "reanchored": bool(reanchor),
         "stiffness_floor": round(float(floor), 3),
+        "vertex_match_share": round(float(match_share), 3) if np.isfinite(match_share) else None,
         "mouth_open": float(mouth_open),
         "holes_filled": int(n_holes),
         "triangles_turned": int(n_turned),
@@ -1020,6 +1092,32 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
 
         write_debug_figures(debug_dir, ref, debug, out)
     return RigResult(out, report, debug)
+
+
+#: A mesh is no face (rig() refuses it unless forced) when the reference face's template matches
+#: nothing in it (the frame search's best NCC under NO_FACE_NCC) or the descriptor sequence pairs
+#: almost no regions (under NO_FACE_LANDMARKS landmarks). Measured on 450 fresh faces (seeds
+#: 17910-17929 x 9 variants, every one of the evaluation set's kinds, turned up to 20 degrees;
+#: 18060-18074 at shape strength 1.4, 18075-18089 babies (age 0), 18090-18109 with the paper
+#: method, 18200-18214 asian and 18215-18229 african faces alone, 3 or 4 variants each): NCC 0.51
+#: and more (a baby's face mask), 12 landmarks and more (an asian face mask). Not faces: a sphere
+#: NCC 0.77, 4 landmarks (finer: 8, and not refused); a bumpy blob 0.35, 13; a box 0.42, 3; a
+#: torus 0.41, 1; a waved plane 0.07, 3; a cylinder 0.04, 13; MakeHuman's body without its head
+#: 0.39, 3; the back of its head 0.23, 9; its legs 0.24, 2. A third test, the nose standing out
+#: from the cheeks where the FPs land (0.13 IOD on the spheres, 0.2 and more on most faces), is
+#: not used: an old asian face's true nose stands 0.10 IOD out (seed16688).
+NO_FACE_NCC = 0.4
+NO_FACE_LANDMARKS = 6
+
+
+def _no_face_reasons(ncc: float, n_land: int) -> list[str]:
+    """Why the mesh does not look like a face (see NO_FACE_NCC), or an empty list."""
+    out = []
+    if not ncc >= NO_FACE_NCC:
+        out.append(f"the reference face's template matches it at {ncc:.2f}, a face at {NO_FACE_NCC} or more")
+    if n_land < NO_FACE_LANDMARKS:
+        out.append(f"{n_land} landmark pairs, a face gives {NO_FACE_LANDMARKS} or more")
+    return out
 
 
 def _confidence(fp: np.ndarray, n_land: int, resid: float, finfo: dict, iod: float, paper: bool

@@ -93,6 +93,25 @@ def test_masked_ncc_matches_explicit_sums():
             assert abs(ncc[i, j] - expected) < 1e-6
 
 
+def test_masked_ncc_of_a_flat_channel_is_zero_not_round_off():
+    """A channel with no variance under the template (here a gently waved plane's gradient along
+    its crest, turned 60 degrees) scores 0, and no score leaves [-1, 1]: the face search scored this
+    plane 1.2e11 before (float32 round-off over round-off), and took it for a face."""
+    from scipy.spatial import Delaunay
+
+    from rigging.frame import locate_face
+    from rigging.pipeline import IMAGE_SIZE, _ref_cache, default_reference, registration_rig
+
+    g = np.stack(np.meshgrid(np.linspace(-1, 1, 80), np.linspace(-1, 1, 80)), -1).reshape(-1, 2)
+    v = np.c_[g, 0.05 * np.sin(3 * g[:, 0])]
+    c, s = np.cos(np.radians(60)), np.sin(np.radians(60))
+    v = v @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T
+    template = _ref_cache(registration_rig(default_reference()), None, IMAGE_SIZE).template
+    loc = locate_face(template, v, Delaunay(g).simplices)
+    scores = [sc for sc, _ in loc.candidates]
+    assert max(scores) <= 1.0 and loc.score < 0.8
+
+
 def test_frame_quantile_is_numpys():
     from rigging.frame import _quantile
 

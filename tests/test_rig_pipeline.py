@@ -275,43 +275,27 @@ def test_a_short_wide_face_is_fitted_its_proportions_from_more_than_one_start(re
     assert _err(r.rig.fp_positions, face.fp_true) > 0.06
 
 
-def test_a_coarse_face_is_refined_no_suppler_than_its_triangles_allow(faces, reference, monkeypatch):
-    """A face decimated to 2k triangles (edges at the face about 0.1 IOD): the refinement's
-    stiffness keeps a floor (rigging.pipeline.stiffness_floor), and its FPs land closer than with
-    the supple last rounds (1.63 against 1.74 % of the IOD); a face of MakeHuman's resolution
-    keeps the whole schedule."""
+def test_the_refinement_keeps_a_stiffness_floor_on_coarse_and_fine_faces(faces, reference):
+    """A face decimated to 2k triangles (edges at the face about 0.1 IOD) and one flatly
+    subdivided to 100k (about 0.014) keep the refinement's stiffness at a floor
+    (rigging.pipeline.stiffness_floor); a face of MakeHuman's resolution keeps the whole schedule."""
     import rigging.pipeline as P
+    from tools.evalfaces import eval_set
 
     by = {f.variant: f for f in faces}
     coarse, fine = by["decimated_2k/mm_shifted"], by["base/m"]
     assert P.rig(_mesh(fine.vertices, fine.faces), reference).report["stiffness_floor"] == 0.0
     r = P.rig(_mesh(coarse.vertices, coarse.faces), reference)
-    assert r.report["stiffness_floor"] > 5
-    with_floor = _err(r.rig.fp_positions, coarse.fp_true)
-    monkeypatch.setattr(P, "STIFFNESS_FLOOR_MAX", 1.0)  # the stiffness the schedule ends at: no floor
-    r = P.rig(_mesh(coarse.vertices, coarse.faces), reference)
-    assert r.report["stiffness_floor"] == 1.0
-    assert with_floor < _err(r.rig.fp_positions, coarse.fp_true) - 0.0005
+    assert r.report["stiffness_floor"] == P.STIFFNESS_FLOOR_MAX
+    assert _err(r.rig.fp_positions, coarse.fp_true) < 0.02
     assert P.stiffness_floor(0.05) == 0.0 and P.stiffness_floor(0.2) == P.STIFFNESS_FLOOR_MAX
-
-
-def test_a_fine_face_is_refined_with_a_floor_too(reference, monkeypatch):
-    """A face flatly subdivided to 100k triangles (the same surface, edges at the face about 0.014
-    IOD): the refinement's stiffness keeps a floor on the fine side too, and its FPs land closer
-    than with the supple last rounds (1.30 against 1.57 % of the IOD on seed17435)."""
-    import rigging.pipeline as P
-    from tools.evalfaces import eval_set
-
     assert P.stiffness_floor(0.035) == 0.0 and P.stiffness_floor(0.005) == P.STIFFNESS_FLOOR_MAX
     assert 1.0 < P.stiffness_floor(0.0225) < P.STIFFNESS_FLOOR_MAX
+    assert 1.0 < P.stiffness_floor(0.08) < P.STIFFNESS_FLOOR_MAX
     face = next(iter(eval_set([17435], ["subdivided_100k/m"], reference=reference, units=())))
     r = P.rig(_mesh(face.vertices, face.faces), reference)
-    assert r.report["stiffness_floor"] > 5
-    with_floor = _err(r.rig.fp_positions, face.fp_true)
-    monkeypatch.setattr(P, "STIFFNESS_FLOOR_MAX", 1.0)
-    r = P.rig(_mesh(face.vertices, face.faces), reference)
-    assert with_floor < _err(r.rig.fp_positions, face.fp_true) - 0.001
-    assert with_floor < 0.02
+    assert r.report["stiffness_floor"] == P.STIFFNESS_FLOOR_MAX
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.0135
 
 
 def test_a_long_chin_is_found_where_the_registration_missed_it(reference, monkeypatch):
@@ -650,3 +634,67 @@ def test_inward_winding_is_turned_for_rigging(faces, reference):
     assert np.abs(on_tri - b.rig.fp_positions).max() < 1e-9 * face.iod_true + 1e-12
     assert any("wind inward" in w for w in b.report["warnings"])
     assert not any("wind inward" in w for w in a.report["warnings"])
+
+
+def test_a_remeshed_face_is_not_pulled_to_where_its_remesher_put_its_vertices(faces, reference, monkeypatch):
+    """The refinement's reverse pairs pull the reference to the target's own vertices only where
+    those are the reference's (rigging.pipeline.REVERSE_WEIGHT): a face of MakeHuman's topology
+    keeps them (its vertices match), a re-tessellated one does not and lands closer than with them
+    (seed17998: 1.92 against 2.19 % of the IOD)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    base = {f.variant: f for f in faces}["base/m"]
+    assert P.rig(_mesh(base.vertices, base.faces), reference).report["vertex_match_share"] >= P.VERTEX_MATCH_SHARE
+    face = next(iter(eval_set([17998], ["retessellated/cm_moved"], reference=reference, units=())))
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["vertex_match_share"] < P.VERTEX_MATCH_SHARE_LATE
+    without = _err(r.rig.fp_positions, face.fp_true)
+    monkeypatch.setattr(P, "VERTEX_MATCH_SHARE", 0.0)  # every target's vertices taken as matching
+    with_pull = _err(P.rig(_mesh(face.vertices, face.faces), reference).rig.fp_positions, face.fp_true)
+    assert without < with_pull - 0.002
+    assert without < 0.021
+
+
+def test_a_mesh_that_is_no_face_is_refused_unless_forced(reference, tmp_path):
+    """A cylinder matches the face template nowhere: rig() refuses it with a clear
+    message (the command line: status 2, no output), or rigs it with a warning when forced; a
+    face passes the same test with room."""
+    import subprocess
+    import sys
+
+    import trimesh
+
+    import rigging.pipeline as P
+    from rigging.errors import EasyrigError
+    from rigging.mesh import save_mesh
+
+    c = trimesh.creation.cylinder(radius=0.05, height=0.2, sections=64).subdivide().subdivide()
+    mesh = _mesh(c.vertices, c.faces)
+    with pytest.raises(EasyrigError, match="does not look like a face.*template matches it at"):
+        P.rig(mesh, reference)
+    r = P.rig(mesh, reference, force=True)
+    assert any("may not be a face" in w for w in r.report["warnings"])
+    assert r.report["frame"]["template_ncc"] < P.NO_FACE_NCC
+    # A sphere's numbers (template 0.77, 4 landmarks): too few landmarks.
+    assert len(P._no_face_reasons(0.77, 4)) == 1 and P._no_face_reasons(0.8, 40) == []
+    assert len(P._no_face_reasons(0.35, 3)) == 2
+    sample = P.rig(_mesh(*_sample_arrays()), reference).report
+    assert sample["frame"]["template_ncc"] > P.NO_FACE_NCC + 0.2
+    assert sample["landmarks"] > 2 * P.NO_FACE_LANDMARKS
+    path = tmp_path / "cylinder.obj"
+    save_mesh(mesh, path)
+    out = tmp_path / "out.glb"
+    cmd = [sys.executable, "-m", "app.cli", "rig", str(path), "-o", str(out), "-q"]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    assert p.returncode == 2 and "does not look like a face" in p.stderr and "--force" in p.stderr and not out.exists()
+    p = subprocess.run(cmd + ["--force"], capture_output=True, text=True)
+    assert p.returncode == 0 and "may not be a face" in p.stdout and out.exists()
+
+
+def _sample_arrays():
+    from rigging.mesh import load_mesh
+    from rigging.reference import SAMPLE_PATH
+
+    m = load_mesh(SAMPLE_PATH)
+    return m.vertices, m.faces

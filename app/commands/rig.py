@@ -17,6 +17,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--debug-dir", metavar="DIR", help="write debug figures (PNG) into DIR")
     p.add_argument("--method", choices=("full", "paper"), default="full",
                    help="'paper': the paper's pipeline alone; 'full' (default): with the refinements")
+    p.add_argument("--force", action="store_true",
+                   help="rig the mesh even where it does not look like a face (a warning instead of an error)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -50,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     reference = read_rig(args.reference) if args.reference else None
     update, close = progress_bar("rig", quiet=args.quiet)
     try:
-        result = rig(mesh, reference, method=args.method, progress=update, debug_dir=args.debug_dir)
+        result = rig(mesh, reference, method=args.method, progress=update, debug_dir=args.debug_dir,
+                     force=args.force)
     finally:
         close()
     t_write = time.perf_counter()
