@@ -165,6 +165,18 @@ ANCHORED_SCHEDULE = ((30.0, 0.01, 2), (10.0, 0.01, 2), (3.0, 0.01, 2), (1.0, 0.0
 #: stiffnesses with two rounds each instead of three. Measured on 48 dev targets (12 seeds x 4
 #: variants): the same FP error (median 2.48 -> 2.49 %, p90 3.61 -> 3.63 %) in two thirds of the time.
 REFINE_SCHEDULE = ((100.0, 0.0, 2), (30.0, 0.0, 2), (10.0, 0.0, 2), (3.0, 0.0, 2), (1.0, 0.0, 2))
+#: Where the refinement's samples are spread over the area (VERTEX_SAMPLES_FROM: its reverse pairs
+#: do not pull, REVERSE_WEIGHT), the landmark pairs anchor its rounds from stiffness 10 up with this
+#: weight: nothing else holds the smooth regions (cheeks, brows) from sliding but the stiffness.
+#: Fresh faces, the weight in every refinement: seeds 18240-18254 x decimated to 2k,
+#: re-tessellated, base (m): mean -0.018 % (30 better, 15 worse; decimated -0.030, re-tessellated
+#: -0.023, base 0), weight error 0.0372 -> 0.0366; 0.01: -0.014 %; 0.1: +0.033 % (cheeks 1.42 ->
+#: 1.09 %, the lip halfway points 1.67 -> 2.24 %: the landmarks at the mouth are the least precise);
+#: 18260-18274 x decimated, re-tessellated, face mask, subdivided: -0.018 % (39 better, 21 worse);
+#: but 18300-18329 x 5 variants: +0.002 % (re-tessellated and decimated -0.020, base +0.042: seed
+#: 18305's base 0.76 -> 1.62 %, the landmarks pulling against its vertices' correspondence). So the
+#: decimated faces alone, whose samples are spread over the area from the start.
+AREA_LANDMARK_WEIGHT = 0.03
 
 #: On a coarse target the refinement's last, supple rounds fold the reference's face onto the
 #: target's flat triangles, and the smooth regions slide (brows, cheeks, chin, jaw): its stiffness
@@ -906,7 +918,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         # the refinement's last rounds: the first ones put the reference's rims near the target's.
         edge_iod = _face_edge_iod(v, fs, near_to, iod)
         floor = stiffness_floor(edge_iod)
-        refine_schedule = tuple((max(a, floor), b, k) for a, b, k in REFINE_SCHEDULE)
+        refine_schedule = tuple((max(a, floor), AREA_LANDMARK_WEIGHT if first_rw == 0 and a >= 10 else b, k)
+                                for a, b, k in REFINE_SCHEDULE)
         anchored_schedule = tuple((max(a, floor), b, k) for a, b, k in ANCHORED_SCHEDULE)
         k_last = refine_schedule[-1][2]
         steps = [(a, b) for a, b, k in refine_schedule for _ in range(k)]
