@@ -187,7 +187,8 @@ def baseline_nricp(ref: Rig, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, 
 def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
     from tools.evalfaces import FIXTURE_UNITS
 
-    res = {m: {"fp": [], "paper": [], "weight": [], "deform": [], "deform4": [], "bleed": [], "contact": [], "time": [], "names": [], "per_fp": [], "no_face": []} for m in methods}
+    keys = ("fp", "paper", "weight", "deform", "deform4", "bleed", "contact", "time", "names", "per_fp", "no_face")
+    res = {m: {k: [] for k in keys} for m in methods}
     for face in faces:
         mesh = Mesh(face.vertices, face.faces)
         for m in methods:
@@ -274,7 +275,8 @@ def speed_table(ref, seed: int) -> None:
         rig(mesh, ref)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-        print(f"{name:<6} {len(f):>7} " + " ".join(f"{best.get(s, 0.0):>9.3f}" for s in stages) + f" {peak / 2**20:>8.1f}")
+        print(f"{name:<6} {len(f):>7} " + " ".join(f"{best.get(s, 0.0):>9.3f}" for s in stages)
+              + f" {peak / 2**20:>8.1f}")
 
 
 def main(argv=None) -> int:
