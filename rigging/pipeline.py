@@ -112,7 +112,15 @@ TARGET_SAMPLE_RADIUS_IOD = 0.1
 #: +0.020 %). A pull only from the samples already within a share of an edge of their vertex
 #: (point to plane beyond) lost most of the base's gain (0.25 edge: 1.353 -> 1.559 %); point to
 #: plane everywhere measured as none (base 1.726 %, re-tessellated 1.953 %).
+#: Once the vertices are found to match, the rest of the refinement pulls with
+#: MATCHED_REVERSE_WEIGHT: seeds 18340-18354 x base, face mask, re-tessellated, 0.5 / 1 / 2:
+#: mean -0.026 / -0.035 % against 0.5 (25 and 22 better, 5 and 8 worse; re-tessellated unchanged);
+#: 18355-18369 x base, shoulders, face crop turned, scan holes: 1.506 -> 1.419 / 1.402 % median,
+#: mean -0.055 / -0.067 % (49 better, 11 worse, both), p90 2.36 -> 2.32 / 2.41 %, weight error
+#: 0.0371 -> 0.0360 / 0.0361, the cheeks 1.18 -> 0.72 / 0.47 %. The weight in every round (before
+#: the check too): base -0.054 %, face mask -0.044 %, but re-tessellated +0.029 % (18340-18354).
 REVERSE_WEIGHT = 0.5
+MATCHED_REVERSE_WEIGHT = 1.0
 VERTEX_MATCH_SHARE = 0.1
 VERTEX_MATCH_EDGE = 0.1
 MATCH_RECHECK_ROUNDS = 4
@@ -976,7 +984,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                                 tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in last[:k_check]),
                                 start=xdef, exact_last=False, reverse_weight=first_rw, anchor_weights=last_w)
             match_share = _vertex_match_share(xdef, tloc, edge_iod * iod)
-        rest_rw = first_rw if match_share >= (VERTEX_MATCH_SHARE_LATE if k_check else VERTEX_MATCH_SHARE) else 0.0
+        matched = first_rw > 0 and match_share >= (VERTEX_MATCH_SHARE_LATE if k_check else VERTEX_MATCH_SHARE)
+        rest_rw = MATCHED_REVERSE_WEIGHT if matched else 0.0
         xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, last_src, last_tar, iod,
                                 tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in last[k_check:]),
                                 start=xdef, reverse_weight=rest_rw, anchor_weights=last_w)
