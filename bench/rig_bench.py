@@ -197,7 +197,7 @@ def evaluate(faces, ref, methods) -> dict[str, dict[str, list]]:
                 # forced: a face the check would refuse is counted (print_accuracy), not dropped
                 r = rig(mesh, ref, method=m, force=True)
                 fp, dense = r.rig.fp_positions, r.rig.dense_weights()
-                res[m]["no_face"].append(any("may not be a face" in w for w in r.report["warnings"]))
+                res[m]["no_face"].append(bool(r.report["no_face_reasons"]))
             elif m == "similarity":
                 fp, dense = baseline_similarity(ref, face.vertices, face.faces)
             else:

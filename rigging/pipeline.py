@@ -1100,6 +1100,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "reanchored": bool(reanchor),
         "stiffness_floor": round(float(floor), 3),
         "vertex_match_share": round(float(match_share), 3) if np.isfinite(match_share) else None,
+        "no_face_reasons": missing,  # non-empty only where forced (rig() refuses such a mesh otherwise)
         "mouth_open": float(mouth_open),
         "holes_filled": int(n_holes),
         "triangles_turned": int(n_turned),

@@ -675,7 +675,7 @@ def test_a_mesh_that_is_no_face_is_refused_unless_forced(reference, tmp_path):
     with pytest.raises(EasyrigError, match="does not look like a face.*template matches it at"):
         P.rig(mesh, reference)
     r = P.rig(mesh, reference, force=True)
-    assert any("may not be a face" in w for w in r.report["warnings"])
+    assert any("may not be a face" in w for w in r.report["warnings"]) and len(r.report["no_face_reasons"]) == 1
     assert r.report["frame"]["template_ncc"] < P.NO_FACE_NCC
     # A sphere's numbers (template 0.77, 4 landmarks): too few landmarks.
     assert len(P._no_face_reasons(0.77, 4)) == 1 and P._no_face_reasons(0.8, 40) == []
