@@ -757,6 +757,17 @@ CHIN_TURN_END_IOD = 1.2
 CHIN_TURN_MAX_MOVE_IOD = 0.3
 CHIN_TURN_MIN_MOVE_IOD = 0.06
 CHIN_TURN_DOWN_ONLY = True
+#: ... and where the skin at that point still faces forward (its slope, as CHIN_TURN_DEG measures
+#: it, under that angle): no chin lies under the chin. A 1-year-old's template lies its chin at
+#: the bottom of its chin's bump, just above the turn (share 0.83); on a baby's face the rule finds
+#: the turn at the end of its fold search instead (a baby's lower face is short for its IOD: 0.19
+#: against the adult's 0.26), and the share put chins under the chin, 10-20 % IOD behind it.
+#: Measured (seeds' FP error, against the rule without the check): babies 18660-18689 x base,
+#: re-tessellated, -0.090 % at the mean (10 better, none worse; chin median 5.9 -> 3.4 %);
+#: 18720-18739 x 4 variants -0.006 % (3 better, 1 worse); 6 years, 18800-18819 x 4: -0.054 % (6
+#: better, 1 worse, p90 3.84 -> 3.54 %); adults (18760-18789 x the bench's 6 variants), 11 years
+#: (18820-18834 x 3) and african faces (18840-18859 x 3): the same bit for bit.
+CHIN_TURN_FACING_FORWARD = True
 
 
 def chin_turn(vertices: np.ndarray, faces: np.ndarray, lip_lower: np.ndarray, iod: float
@@ -822,6 +833,12 @@ def lock_chin_turn(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod:
         return fp, False
     if CHIN_TURN_DOWN_ONLY and not p[1] < fp[fp_index("chin"), 1]:
         return fp, False
+    if CHIN_TURN_FACING_FORWARD:
+        # no chin where the skin has turned under it (the slope of chin_turn's rule, at the point)
+        k = CHIN_SLOPE_IOD * iod
+        za, zb = np.interp([-(yc + k), -(yc - k)], -y[ok], z[ok])
+        if (za - zb) / (2 * k) > np.tan(np.radians(CHIN_TURN_DEG)):
+            return fp, False
     fp[fp_index("chin")] = p
     return fp, True
 

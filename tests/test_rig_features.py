@@ -366,6 +366,25 @@ def test_chin_goes_where_the_midline_turns_under_where_the_warp_missed_it():
     assert not found.get("chin")
 
 
+def test_chin_is_not_put_where_the_skin_has_turned_under(monkeypatch):
+    """A template's share that lands at the turn itself (a 1-year-old's: its chin lies at the
+    bottom of its chin's bump, just above the turn, while on a baby's target the turn is found
+    lower) would put the chin under the chin, 10 % IOD low on seed17722; the rule leaves such an
+    estimate where the warp put it (CHIN_TURN_FACING_FORWARD), and moves it without the check."""
+    from tools.evalfaces import default_reference, make_face
+
+    face = make_face(17722, default_reference(), units=())
+    iod = face.iod_true
+    c = fp_index("chin")
+    off = face.fp_true.copy()
+    off[c, 1] += 0.15 * iod
+    same, found = F.lock_features(face.vertices, face.faces, off, iod, chin_share=1.0)
+    assert not found.get("chin") and np.array_equal(same[c], off[c])
+    monkeypatch.setattr(F, "CHIN_TURN_FACING_FORWARD", False)
+    new, found = F.lock_features(face.vertices, face.faces, off, iod, chin_share=1.0)
+    assert found["chin"] and (face.fp_true[c, 1] - new[c, 1]) / iod > 0.08
+
+
 def test_mouth_stage_is_fast_at_12k_triangles():
     import time
 
