@@ -127,6 +127,16 @@ LIP_SLIT_GEO_IOD = 0.15
 #: (9100-9119 x 6 variants) unchanged at 80, all at remeshed slits.
 LIP_SEED_DY_IOD = 0.02
 LIP_SEED_MAX_IOD = 0.1
+#: ... on a front-facing surface alone where no lip line was found: a 1-year-old's upper lip may
+#: overhang the lower one (seed12000 at age 0: 0.16 IOD in front of it, no crease in the front
+#: view), and its transferred lower-lip FP lay nearest a vertex of the upper lip's underside,
+#: from which the lower lip's paths started (21 upper-lip vertices bled). Measured against the
+#: nearest vertex: the bench's 1-year-olds (seeds 12000-12019 x 6 variants) lip bleed 232 -> 149,
+#: fresh ones (18720-18739 x 4) 344 -> 325; the bench's 240 adult targets 184 -> 181; 180 fresh
+#: adult targets (18760-18789) the same; FP errors the same (the weights' last step). Seeds that
+#: must also face up or down as their lip does (normal's y over -0.5 for the lower lip, under 0.5
+#: for the upper) measured worse (154 and 182).
+LIP_SEED_WITHOUT_LINE = True
 #: The geodesic search covers the target vertices within this distance (IOD) of the lip FPs.
 LIP_REGION_IOD = 0.6
 
@@ -170,13 +180,17 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
     _, nn = KDTree(vr).query(lips)
     src = reached[nn]
     k = len(_UPPER)
-    if lip_line is not None and len(lip_line) >= 2 and LIP_SEED_DY_IOD > 0:
+    has_line = lip_line is not None and len(lip_line) >= 2 and LIP_SEED_DY_IOD > 0
+    if has_line or (normals is not None and LIP_SEED_WITHOUT_LINE):
         # Seed each lip's paths on its own side of the lip line, on a front-facing surface: an FP
         # a little off (at the slit) would otherwise start the other lip's paths.
-        dy = vr[:, 1] - np.interp(vr[:, 0], lip_line[:, 0], lip_line[:, 1])
-        front = np.ones(len(vr), bool) if normals is None else np.asarray(normals)[near][reached][:, 2] > 0.3
+        dy = vr[:, 1] - np.interp(vr[:, 0], lip_line[:, 0], lip_line[:, 1]) if has_line else None
+        nr = None if normals is None else np.asarray(normals)[near][reached]
+        front = np.ones(len(vr), bool) if nr is None else nr[:, 2] > 0.3
         for i in range(len(lips)):
-            ok = front & ((dy > LIP_SEED_DY_IOD * iod) if i < k else (dy < -LIP_SEED_DY_IOD * iod))
+            ok = front.copy()
+            if has_line:
+                ok &= (dy > LIP_SEED_DY_IOD * iod) if i < k else (dy < -LIP_SEED_DY_IOD * iod)
             if ok.any():
                 cand = np.flatnonzero(ok)
                 j = cand[np.argmin(((vr[cand] - lips[i]) ** 2).sum(1))]

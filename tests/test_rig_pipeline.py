@@ -208,6 +208,25 @@ def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, mon
     assert _err(r.rig.fp_positions, face.fp_true) > 0.045
 
 
+def test_a_lip_fp_by_the_other_lip_does_not_start_its_geodesics_there_without_a_lip_line(reference, monkeypatch):
+    """seed12000 at 1 year: its upper lip overhangs the lower one (0.16 IOD in front of it), the
+    front view shows no lip crease (no lip line), and the transferred lower-lip FP lies nearest a
+    vertex of the upper lip's underside. Its geodesics started there put 21 upper-lip vertices on
+    the lower lip; seeded on the nearest front-facing vertex (rigging.weights.LIP_SEED_WITHOUT_LINE)
+    none bleed."""
+    import rigging.pipeline as P
+    import rigging.weights as W
+    from bench.rig_bench import lip_bleed
+    from tools.evalfaces import make_face
+
+    face = make_face(12000, reference, units=(), age=0.0)
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
+    monkeypatch.setattr(W, "LIP_SEED_WITHOUT_LINE", False)
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) > 10
+
+
 def test_a_face_of_one_ethnicity_is_registered_against_the_default_human_of_it(reference, monkeypatch):
     """A face of one ethnicity alone (MakeHuman's asian slider at 1): the default human averages the
     three, and the same human of its ethnicity fits it better (rigging.frame._pick_template's
