@@ -758,7 +758,7 @@ CHIN_TURN_MAX_MOVE_IOD = 0.3
 CHIN_TURN_MIN_MOVE_IOD = 0.06
 CHIN_TURN_DOWN_ONLY = True
 #: ... and where the skin at that point still faces forward (its slope, as CHIN_TURN_DEG measures
-#: it, under that angle): no chin lies under the chin. A 1-year-old's template lies its chin at
+#: it, under that angle): no chin lies under the chin. A 1-year-old's template has its chin at
 #: the bottom of its chin's bump, just above the turn (share 0.83); on a baby's face the rule finds
 #: the turn at the end of its fold search instead (a baby's lower face is short for its IOD: 0.19
 #: against the adult's 0.26), and the share put chins under the chin, 10-20 % IOD behind it.

@@ -182,8 +182,9 @@ def lip_sides(vertices: np.ndarray, faces: np.ndarray, fp_positions: np.ndarray,
     k = len(_UPPER)
     has_line = lip_line is not None and len(lip_line) >= 2 and LIP_SEED_DY_IOD > 0
     if has_line or (normals is not None and LIP_SEED_WITHOUT_LINE):
-        # Seed each lip's paths on its own side of the lip line, on a front-facing surface: an FP
-        # a little off (at the slit) would otherwise start the other lip's paths.
+        # Seed each lip's paths on its own side of the lip line (where one was found), on a
+        # front-facing surface: an FP a little off (at the slit) would otherwise start the other
+        # lip's paths.
         dy = vr[:, 1] - np.interp(vr[:, 0], lip_line[:, 0], lip_line[:, 1]) if has_line else None
         nr = None if normals is None else np.asarray(normals)[near][reached]
         front = np.ones(len(vr), bool) if nr is None else nr[:, 2] > 0.3
