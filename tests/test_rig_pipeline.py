@@ -227,6 +227,25 @@ def test_a_lip_fp_by_the_other_lip_does_not_start_its_geodesics_there_without_a_
     assert lip_bleed(r.rig.dense_weights(), face.weights_true) > 10
 
 
+def test_the_nose_tip_goes_halfway_to_the_ridges_most_anterior_point(reference, monkeypatch):
+    """seed19164: the registration leaves its nose tip 8.3 % IOD up the ridge; halfway to the most
+    anterior point of the midline profile (rigging.pipeline.NOSE_TIP_BLEND) it is 4.6 % off."""
+    import rigging.pipeline as P
+    from rigging.rig import fp_index
+    from tools.evalfaces import make_face
+
+    face = make_face(19164, reference, units=())
+    k = fp_index("nose_tip")
+
+    def tip_error() -> float:
+        r = P.rig(_mesh(face.vertices, face.faces), reference)
+        return float(np.linalg.norm(r.rig.fp_positions[k] - face.fp_true[k]) / face.iod_true)
+
+    assert tip_error() < 0.055
+    monkeypatch.setattr(P, "NOSE_TIP_BLEND", 0.0)
+    assert tip_error() > 0.07
+
+
 def test_a_face_of_one_ethnicity_is_registered_against_the_default_human_of_it(reference, monkeypatch):
     """A face of one ethnicity alone (MakeHuman's asian slider at 1): the default human averages the
     three, and the same human of its ethnicity fits it better (rigging.frame._pick_template's
