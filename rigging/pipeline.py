@@ -32,7 +32,8 @@ from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.eyes import find_eye_rims, rim_anchors
-from rigging.features import lock_features, reference_chin_share, reference_corner_offsets, reference_line_offset
+from rigging.features import (PIXEL_IOD, lock_features, reference_chin_share, reference_corner_offsets,
+                              reference_line_offset, vertical_profile)
 from rigging.frame import (AXIS_STARTS, FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales,
                            frontal_view_bounds, make_template, scale_templates)
 from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
@@ -134,9 +135,6 @@ def _vertex_match_share(x: np.ndarray, tloc: SurfaceLocator, edge: float) -> flo
     return float(np.mean(d < VERTEX_MATCH_EDGE * edge))
 
 
-#: The mouth's and jaw's FPs are locked onto the target's features (rigging.features) after this
-#: many rounds of the refinement (of REFINE_SCHEDULE's first eight, before the eye rims) ...
-LOCK_AFTER_ROUNDS = 6
 #: The nose tip FP goes this share of the way to the most anterior point of the target's midline
 #: profile within NOSE_TIP_SPAN_IOD above and below it (then onto the surface). The registration
 #: lets the tip slide along the nose's ridge (on 60 fresh faces of MakeHuman's topology it lay a
@@ -152,6 +150,10 @@ LOCK_AFTER_ROUNDS = 6
 #: 4) -0.023 % (44 / 16), shape strength 1.4 (19230-19244 x 4) -0.025 % (33 / 27). About 2 ms.
 NOSE_TIP_BLEND = 0.5
 NOSE_TIP_SPAN_IOD = 0.15
+
+#: The mouth's and jaw's FPs are locked onto the target's features (rigging.features) after this
+#: many rounds of the refinement (of REFINE_SCHEDULE's first eight, before the eye rims) ...
+LOCK_AFTER_ROUNDS = 6
 #: ... and where any FP was locked, the rest of the refinement has the locked FPs as anchors ...
 #: (Before, only where one lay more than 0.04 IOD from where the refinement put it: 68 % of the
 #: generated faces, the others ending on the schedule's last four rounds. Always, from stiffness 30
@@ -1013,8 +1015,6 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     if not paper and len(moved):
         fp_snap[moved] = locked_pos
     if not paper and NOSE_TIP_BLEND > 0:  # the nose tip toward the ridge's most anterior point
-        from rigging.features import PIXEL_IOD, vertical_profile
-
         kn = fp_index("nose_tip")
         tip = fp_snap[kn]
         top, bottom = tip[1] + NOSE_TIP_SPAN_IOD * iod, tip[1] - NOSE_TIP_SPAN_IOD * iod
