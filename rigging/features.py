@@ -843,6 +843,39 @@ def lock_chin_turn(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod:
     return fp, True
 
 
+#: The nose tip FP goes this share of the way to the most anterior point of the target's midline
+#: profile within NOSE_TIP_SPAN_IOD above and below it (rigging.pipeline then puts it onto the
+#: surface). The registration lets the tip slide along the nose's ridge (on 60 fresh faces of
+#: MakeHuman's topology it lay a median 2.5 %, p90 6.5 % IOD off, mostly too high); the most
+#: anterior point is itself 2.4 % (median) from the true tip, which MakeHuman's nose targets carry
+#: off it, and the errors of the two are much apart, so halfway measured best. Measured against no move (mean FP error,
+#: faces better / worse): seeds 19140-19169 x the bench's 6 variants -0.010 % (93 / 87; the nose
+#: tip 1.50 / 6.01 / 12.4 -> 1.35 / 3.86 / 6.92 % median / p90 / max; the whole way 2.03 / 2.80 /
+#: 5.07, three quarters 1.74 / 3.17 / 4.80); held out, 19170-19199 x split, mixed winding, scan
+#: holes, body, re-tessellated turned, decimated moved: -0.0095 % (105 / 75, nose tip 2.36 ->
+#: 1.66 % median), 1.542 / 2.37 -> 1.526 / 2.31 % (median / p90); babies (18720-18739 x 4)
+#: -0.024 % (56 / 24), asian faces (19200-19214 x 4) -0.011 % (31 / 29), african (19215-19229 x
+#: 4) -0.023 % (44 / 16), shape strength 1.4 (19230-19244 x 4) -0.025 % (33 / 27). About 2 ms.
+NOSE_TIP_BLEND = 0.5
+NOSE_TIP_SPAN_IOD = 0.15
+
+
+def toward_nose_ridge(vertices: np.ndarray, faces: np.ndarray, tip: np.ndarray, iod: float) -> np.ndarray:
+    """The nose tip estimate ``tip`` (3,) moved :data:`NOSE_TIP_BLEND` of the way to the most
+    anterior point of the vertical profile through it (:data:`NOSE_TIP_SPAN_IOD` above and below);
+    ``tip`` itself where there is no surface there or the blend is 0. Not snapped to the surface."""
+    tip = np.asarray(tip, dtype=np.float64)
+    if NOSE_TIP_BLEND <= 0:
+        return tip
+    top, bottom = tip[1] + NOSE_TIP_SPAN_IOD * iod, tip[1] - NOSE_TIP_SPAN_IOD * iod
+    z = vertical_profile(vertices, faces, tip[0], top, bottom, iod)
+    if z is None or not np.isfinite(z).any():
+        return tip
+    k = int(np.nanargmax(z))
+    ant = np.array([tip[0], top - (k + 0.5) * PIXEL_IOD * iod, z[k]])
+    return tip + NOSE_TIP_BLEND * (ant - tip)
+
+
 #: Jaw search: straight below the mouth corner, from this drop below it (past the mentolabial fold) ...
 JAW_START_IOD = 0.15
 #: ... down to this drop, the first point where the skin faces down by more than 45 degrees.
@@ -943,4 +976,4 @@ JAW_FOLLOWS_CHIN: tuple[str, ...] = ("jaw_l", "jaw_r")
 LOCK_JAW = False
 
 __all__ = ["lock_features", "lock_mouth_features", "lock_chin", "lock_jaw", "vertical_profile", "render_mouth", "crease_strength", "trace_lip_line", "reference_line_offset", "reference_corner_offsets", "reference_chin_share", "lock_chin_turn", "chin_turn", "corner_from_line",
-           "lip_points", "MouthImage"]
+           "lip_points", "MouthImage", "toward_nose_ridge"]

@@ -32,8 +32,8 @@ from rigging.depth import DepthFn, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.eyes import find_eye_rims, rim_anchors
-from rigging.features import (PIXEL_IOD, lock_features, reference_chin_share, reference_corner_offsets,
-                              reference_line_offset, vertical_profile)
+from rigging.features import (lock_features, reference_chin_share, reference_corner_offsets, reference_line_offset,
+                              toward_nose_ridge)
 from rigging.frame import (AXIS_STARTS, FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales,
                            frontal_view_bounds, make_template, scale_templates)
 from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
@@ -134,22 +134,6 @@ def _vertex_match_share(x: np.ndarray, tloc: SurfaceLocator, edge: float) -> flo
     d, _ = tloc.vtree.query(x)
     return float(np.mean(d < VERTEX_MATCH_EDGE * edge))
 
-
-#: The nose tip FP goes this share of the way to the most anterior point of the target's midline
-#: profile within NOSE_TIP_SPAN_IOD above and below it (then onto the surface). The registration
-#: lets the tip slide along the nose's ridge (on 60 fresh faces of MakeHuman's topology it lay a
-#: median 2.5 %, p90 6.5 % IOD off, mostly too high); the most anterior point is itself 2.4 %
-#: (median) from the true tip, which MakeHuman's nose targets carry off it, and the errors of
-#: the two are much apart, so halfway measured best. Measured against no move (mean FP error,
-#: faces better / worse): seeds 19140-19169 x the bench's 6 variants -0.010 % (93 / 87; the nose
-#: tip 1.50 / 6.01 / 12.4 -> 1.35 / 3.86 / 6.92 % median / p90 / max; the whole way 2.03 / 2.80 /
-#: 5.07, three quarters 1.74 / 3.17 / 4.80); held out, 19170-19199 x split, mixed winding, scan
-#: holes, body, re-tessellated turned, decimated moved: -0.0095 % (105 / 75, nose tip 2.36 ->
-#: 1.66 % median), 1.542 / 2.37 -> 1.526 / 2.31 % (median / p90); babies (18720-18739 x 4)
-#: -0.024 % (56 / 24), asian faces (19200-19214 x 4) -0.011 % (31 / 29), african (19215-19229 x
-#: 4) -0.023 % (44 / 16), shape strength 1.4 (19230-19244 x 4) -0.025 % (33 / 27). About 2 ms.
-NOSE_TIP_BLEND = 0.5
-NOSE_TIP_SPAN_IOD = 0.15
 
 #: The mouth's and jaw's FPs are locked onto the target's features (rigging.features) after this
 #: many rounds of the refinement (of REFINE_SCHEDULE's first eight, before the eye rims) ...
@@ -1014,15 +998,9 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
     fp_snap, _, _, snap_d = tloc.query(fp_w)
     if not paper and len(moved):
         fp_snap[moved] = locked_pos
-    if not paper and NOSE_TIP_BLEND > 0:  # the nose tip toward the ridge's most anterior point
+    if not paper:
         kn = fp_index("nose_tip")
-        tip = fp_snap[kn]
-        top, bottom = tip[1] + NOSE_TIP_SPAN_IOD * iod, tip[1] - NOSE_TIP_SPAN_IOD * iod
-        zp = vertical_profile(v, fs, tip[0], top, bottom, iod)
-        if zp is not None and np.isfinite(zp).any():
-            kk = int(np.nanargmax(zp))
-            ant = np.array([tip[0], top - (kk + 0.5) * PIXEL_IOD * iod, zp[kk]])
-            fp_snap[kn] = tloc.query((tip + NOSE_TIP_BLEND * (ant - tip))[None])[0][0]
+        fp_snap[kn] = tloc.query(toward_nose_ridge(v, fs, fp_snap[kn], iod)[None])[0][0]
     done("fps")
 
     # --- dense -------------------------------------------------------------------------------

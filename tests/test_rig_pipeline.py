@@ -229,7 +229,8 @@ def test_a_lip_fp_by_the_other_lip_does_not_start_its_geodesics_there_without_a_
 
 def test_the_nose_tip_goes_halfway_to_the_ridges_most_anterior_point(reference, monkeypatch):
     """seed19164: the registration leaves its nose tip 8.3 % IOD up the ridge; halfway to the most
-    anterior point of the midline profile (rigging.pipeline.NOSE_TIP_BLEND) it is 4.6 % off."""
+    anterior point of the midline profile (rigging.features.NOSE_TIP_BLEND) it is 4.6 % off."""
+    import rigging.features as F
     import rigging.pipeline as P
     from rigging.rig import fp_index
     from tools.evalfaces import make_face
@@ -242,7 +243,7 @@ def test_the_nose_tip_goes_halfway_to_the_ridges_most_anterior_point(reference, 
         return float(np.linalg.norm(r.rig.fp_positions[k] - face.fp_true[k]) / face.iod_true)
 
     assert tip_error() < 0.055
-    monkeypatch.setattr(P, "NOSE_TIP_BLEND", 0.0)
+    monkeypatch.setattr(F, "NOSE_TIP_BLEND", 0.0)
     assert tip_error() > 0.07
 
 
