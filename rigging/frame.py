@@ -64,6 +64,14 @@ QUICK_TURNS = 4
 #: upright may fit the back of its head about as well (0.031 against 0.038 IOD).
 TURNED_MARGIN = 0.7
 UPRIGHT_DEG = 60.0
+#: ... and so is the best of the younger templates' upright placements (``younger_search``) that
+#: cleared no bar, where the turns then chose a template on a turned placement (before, it was
+#: compared only where no template had been chosen): seed19320's face mask at 1 year fit its own
+#: template upright at 0.038 IOD, the 6-year-old's upside down at 0.034, and was refused as no face
+#: (forced: 68 %; now 2.7 %). The same FPs to the bit on 119 other fresh 1-year-olds (seeds
+#: 19300-19329 x base, decimated, re-tessellated, face mask), 80 more (18700-18739 x face mask,
+#: bust) and 165 adults (19250-19264 x 11 variants).
+YOUNG_OVER_TURNED = True
 
 
 def _orient_bar(iod: float, edge: float, sim: Similarity) -> float:
@@ -860,6 +868,10 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             found(before)
 
     young_fits: list = []  # (similarity, residual, score, template index) of younger_search
+    young_taken: list = []  # set once younger_search has taken its best fit
+
+    def young_fits_unused() -> bool:
+        return not young_taken
 
     def best_young() -> tuple | None:
         # The best of younger_search's fits, each over its template's IOD.
@@ -892,6 +904,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         lead = best_young()
         if lead is not None and lead[1] <= _orient_bar(alternatives[lead[3] - 1][2], edge, lead[0]):
             take(lead[3], [c[:3] for c in young_fits if c[3] == lead[3]])
+            young_taken.append(True)
             bar = _orient_bar(unit, edge, lead[0])  # the bars in the chosen template's unit
             wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * unit, bar)
 
@@ -956,16 +969,17 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
                     break
     if not fitted:
         raise ValueError(failures[0] if failures else "no placement of the face template fits the mesh")
-    if young_fits and not chosen and fitted:
+    if young_fits and fitted and (not chosen or (YOUNG_OVER_TURNED and young_fits_unused())):
         # No younger template cleared the bar, and the search found nothing better: its best fit
         # is taken where it fits better than the best placement (upright, better than a turned one
         # by TURNED_MARGIN, as best_fit()). A 1-year-old's body (seed16284) fits its face no
-        # template better than 0.04 IOD, and the back of its head at 0.057.
+        # template better than 0.04 IOD, and the back of its head at 0.057. Also where the turns
+        # chose a template on a turned placement (YOUNG_OVER_TURNED).
         lead = best_young()
         k = lead[3]
         mine, best = lead[1] / alternatives[k - 1][2], best_fit()
         turned_best = rotation_angle_deg(best[0].rotation) > UPRIGHT_DEG >= rotation_angle_deg(lead[0].rotation)
-        if mine < best[1] / unit * (1.0 / TURNED_MARGIN if turned_best else 1.0):
+        if (not chosen or turned_best) and mine < best[1] / unit * (1.0 / TURNED_MARGIN if turned_best else 1.0):
             take(k, [c[:3] for c in young_fits if c[3] == k])
     if (turns or wide or young_fits) and fitted and (chosen or best_residual() > TEMPLATE_GATE_IOD * unit):
         # Compared again on the placement the search found (the first comparison may have been

@@ -377,6 +377,27 @@ def test_a_babys_bust_or_body_is_searched_for_with_a_template_of_its_age(referen
     assert _err(r.rig.fp_positions, face.fp_true) < 0.04
 
 
+def test_a_babys_face_mask_found_by_its_own_template_is_not_taken_turned(reference, monkeypatch):
+    """seed19320's face mask at 1 year: its own template's depth template finds it upright
+    (younger_search, 0.038 IOD, just over the orientation bar), then the turns found it upside
+    down for the 6-year-old's template (0.034) and chose that template there, so the upright fit
+    was never compared (refused as no face; 68 % forced). rigging.frame.YOUNG_OVER_TURNED compares
+    it as for a search that chose no template: upright wins unless the turn fits by TURNED_MARGIN."""
+    from rigging.errors import EasyrigError
+    from rigging.pipeline import rig
+    import rigging.frame as FR
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([19320], ["face_mask/cm_moved"], reference=reference, units=(), age=0.0)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["template"] == "MakeHuman default human at 1 year"
+    assert r.report["frame"]["rotation_deg"] < 25
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.05
+    monkeypatch.setattr(FR, "YOUNG_OVER_TURNED", False)
+    with pytest.raises(EasyrigError, match="does not look like a face"):
+        rig(_mesh(face.vertices, face.faces), reference)
+
+
 @pytest.mark.parametrize("z_up", [False, True])
 def test_a_whole_body_is_searched_for_its_face(reference, z_up):
     """A whole MakeHuman figure (its face about a twenty-seventh of its height, 3.6 pixels per IOD
