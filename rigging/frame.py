@@ -302,6 +302,30 @@ def locate_face(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray,
     return FaceLocation(cands[0][1], cands[0][0], template.iod / cands[0][1].scale, cands)
 
 
+def placement_ncc(template: FaceTemplate, vertices: np.ndarray, faces: np.ndarray, *,
+                  depth_fn: DepthFn | None = None) -> float:
+    """The face search's NCC (depth gradients, masked) of ``template`` against the target at one
+    placement: ``vertices`` already in the template's reference frame, rendered over the
+    template's own box at its resolution. -1 where the two overlap on under :data:`MIN_OVERLAP` of
+    the template's trustworthy pixels."""
+    h, w = template.depth.shape
+    x0 = template.center_xy[0] - w * template.px / 2
+    y1 = template.center_xy[1] + h * template.px / 2
+    img = render_depth(vertices, faces, ((x0, x0 + w * template.px), (y1 - h * template.px, y1)), (h, w),
+                       depth_fn=depth_fn)
+    tch, tok = _gradients(template.depth / template.px, template.mask)
+    ich, iok = _gradients(img.depth / template.px, img.mask)
+    both = tok & iok
+    if both.sum() < max(MIN_OVERLAP * tok.sum(), 1):
+        return -1.0
+    total = 0.0
+    for a, b in zip(tch, ich):
+        a, b = a[both] - a[both].mean(), b[both] - b[both].mean()
+        den = np.sqrt((a * a).sum() * (b * b).sum())
+        total += float(np.clip((a * b).sum() / den, -1.0, 1.0)) if den > 0 else 0.0
+    return total / len(tch)
+
+
 def scale_templates(template: FaceTemplate) -> None:
     """Scale ``template`` to every :data:`SEARCH_IOD_PX` size of the face search now (the cache
     :func:`locate_face` fills as it goes; its search image is always SEARCH_PIXELS square)."""

@@ -35,7 +35,7 @@ from rigging.eyes import find_eye_rims, rim_anchors
 from rigging.features import (lock_features, reference_chin_share, reference_corner_offsets, reference_line_offset,
                               toward_nose_ridge)
 from rigging.frame import (AXIS_STARTS, FaceTemplate, ScaledFrame, align_to_reference, fit_axis_scales,
-                           frontal_view_bounds, make_template, scale_templates)
+                           frontal_view_bounds, make_template, placement_ncc, scale_templates)
 from rigging.geometry import (SurfaceLocator, boundary_loops, close_loops, cross3, face_areas, face_normals,
                               loop_perimeter, median_edge_length, orient_consistently, surface_samples,
                               used_vertices, vertex_normals)
@@ -856,6 +856,11 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
                         src_cache=rc.descriptor_cache, robust=not paper, keep_records=debug_dir is not None,
                         cancel=cancel)
     n_land = len(lm.src)
+    if finfo["ncc"] < NO_FACE_NCC and NO_FACE_SECOND_LOOK:
+        # The search's NCC is the default template's, at a placement of the search's grid: a second
+        # look at the placement found, with the template fitted (NO_FACE_SECOND_LOOK).
+        finfo["placement_ncc"] = placement_ncc(rc.template, v, fs, depth_fn=depth_fn)
+        finfo["ncc"] = max(finfo["ncc"], finfo["placement_ncc"])
     missing = _no_face_reasons(float(finfo["ncc"]), n_land)
     if missing and not force:
         raise EasyrigError(
@@ -1089,6 +1094,7 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "confidence_terms": {k: round(float(x), 4) for k, x in conf_parts.items()},
         "frame": {"scale": float(sim.scale), "rotation_deg": round(finfo["rotation_deg"], 2),
                   "template_ncc": round(finfo["ncc"], 3), "icp_residual_iod": round(finfo["residual_iod"], 4),
+                  **({"placement_ncc": round(finfo["placement_ncc"], 3)} if "placement_ncc" in finfo else {}),
                   "axis_scales": [round(float(x), 4) for x in axis_scales],
                   "wide_searches": int(finfo.get("wide_searches", 0)),
                   "turns_searched": int(finfo.get("turns_searched", 0)),
@@ -1135,6 +1141,17 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
 #: not used: an old asian face's true nose stands 0.10 IOD out (seed16688).
 NO_FACE_NCC = 0.4
 NO_FACE_LANDMARKS = 6
+#: Where the search's NCC is under NO_FACE_NCC, the template that was fitted (a child's, where the
+#: frame chose one) is matched again at the placement found, on its own box and resolution
+#: (:func:`rigging.frame.placement_ncc`), and the better of the two is the NCC tested: a
+#: 1-year-old's bust matched the default face's depth template at 0.37 and 0.38 (seeds 18704 and
+#: 18714, shoulders/mm_moved: refused, forced 2.4 and 1.1 %), its own template at its placement 0.84
+#: and 0.90. At the placement, 60 other 1-year-olds (18700-18719 x bust, face mask, base) matched
+#: their template at 0.69-0.95 and 24 adults (19250-19255 x 4 variants) the default one at
+#: 0.73-0.92; the non-faces above 0.59 (the sphere), 0.44 (the box), 0.34 (the blob: a child's
+#: template), 0.32 (the body without its head), 0.26, 0.03, -0.09 and none (no overlap: the back
+#: of the head, the torus), so none passes that did not before.
+NO_FACE_SECOND_LOOK = True
 
 
 def _no_face_reasons(ncc: float, n_land: int) -> list[str]:

@@ -398,6 +398,25 @@ def test_a_babys_face_mask_found_by_its_own_template_is_not_taken_turned(referen
         rig(_mesh(face.vertices, face.faces), reference)
 
 
+def test_a_babys_bust_that_the_default_template_matches_poorly_is_looked_at_again(reference, monkeypatch):
+    """seed18714's bust at 1 year: the default face's depth template matched it at 0.37 (under
+    NO_FACE_NCC: refused, though its own template fit it at 0.008 IOD and its FPs land at 1.1 %);
+    its own template at the placement found matches it at 0.90 (NO_FACE_SECOND_LOOK)."""
+    import rigging.pipeline as P
+    from rigging.errors import EasyrigError
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([18714], ["shoulders/mm_moved"], reference=reference, units=(), age=0.0)))
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    fr = r.report["frame"]
+    assert fr["template"] == "MakeHuman default human at 1 year"
+    assert fr["placement_ncc"] > 0.8 and fr["template_ncc"] == fr["placement_ncc"]
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.03
+    monkeypatch.setattr(P, "NO_FACE_SECOND_LOOK", False)
+    with pytest.raises(EasyrigError, match="template matches it at 0.3"):
+        P.rig(_mesh(face.vertices, face.faces), reference)
+
+
 @pytest.mark.parametrize("z_up", [False, True])
 def test_a_whole_body_is_searched_for_its_face(reference, z_up):
     """A whole MakeHuman figure (its face about a twenty-seventh of its height, 3.6 pixels per IOD
