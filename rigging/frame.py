@@ -688,6 +688,21 @@ TEMPLATE_AXIS_MARGIN = 0.85
 #: medians the same; then measured on seeds 16320-16329 (the usual mix unchanged, 1.91 -> 1.92 %)
 #: and held out on 16340-16349.
 TEMPLATE_SIBLING_AXIS_MARGIN = 0.9
+#: Where the chain of younger templates stops at one that fits within this factor of the one
+#: before it (a near tie; not after the default one), the two are told apart by their per-axis
+#: fits (:func:`fit_axis_scales`, the lower residual wins): a 1-year-old (seed18739/base) fit the
+#: 6-year-old's template at a scale 13 % too small at 0.0342 IOD, its own at 0.0351 (FP error
+#: 18.6 %; by the per-axis fits, 0.70 x: 2.9 %). 0 turns it off. Measured against off: the
+#: bench's 1-year-olds (seeds 12000-12019 x 6 variants) 4 targets changed, all better (seed12010:
+#: 2.59 -> 1.92, 2.03 -> 1.19, 2.08 -> 1.02, 2.45 -> 2.03 %; median 2.08 -> 2.01 %), fresh ones
+#: (19300-19329 x 4) 3, all better (2.85 -> 2.38, 3.21 -> 2.13, 3.19 -> 2.17 %); 6-year-olds
+#: (19400-19429 x 4) 3 (1.69 -> 1.04, 2.44 -> 2.70, 2.85 -> 4.12 %: a decimated one taken as 1
+#: year old); 11-year-olds (19450-19469 x 3) 1 (2.66 -> 2.33 %); the bench's 240 adult targets
+#: the same to the bit. The per-axis fits' ratio (younger over older) was 0.66-0.93 where it
+#: helped and 0.83 and 0.92 where it did not: no margin tells them apart. Held out: 1-year-olds
+#: 19750-19779 x 4, 5 targets changed, all better (seed19752's four 2.4-2.6 -> 0.85-1.63 %;
+#: median 1.93 -> 1.78 %); 6-year-olds 19780-19799 x 4, none.
+TEMPLATE_NEAR = 1.05
 
 
 def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray | None, float]], pick: np.ndarray,
@@ -709,7 +724,7 @@ def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray
         return bool(k and k - 1 < len(siblings) and siblings[k - 1])
 
     compared, fits = [], []
-    start, chain = lead[0], True
+    start, chain, near = lead[0], True, None
     for k, (p, n, unit) in enumerate(templates):
         if k and not sibling(k) and not chain:
             compared.append(np.inf)
@@ -724,8 +739,17 @@ def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray
             continue
         if k and compared[-1] >= min(compared[:-1]):
             chain = False
+            if TEMPLATE_NEAR and k > 1 and compared[-1] < TEMPLATE_NEAR * min(compared[:-1]):
+                near = k
         start = sim
     k = int(np.argmin(compared))
+    if near is not None and k == near - 1 and templates[0][1] is not None:
+        # A near tie with the next younger template: decided by the two's per-axis fits (a
+        # 1-year-old fit the 6-year-old's template at too small a scale a little better).
+        pa = [fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T, iterations=AXIS_RANK_ITERATIONS)[3] / unit
+              for (p, n, unit), (sim, _, _) in ((templates[j], fits[j]) for j in (k, near))]
+        if pa[1] < pa[0]:
+            k = near
     if not k or compared[k] >= TEMPLATE_MARGIN * compared[0] or templates[0][1] is None:
         return 0, compared, fits[0]
     # A face of other proportions fits the default template after its per-axis fit (which the

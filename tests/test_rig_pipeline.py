@@ -398,6 +398,24 @@ def test_a_babys_face_mask_found_by_its_own_template_is_not_taken_turned(referen
         rig(_mesh(face.vertices, face.faces), reference)
 
 
+def test_a_near_tie_between_two_younger_templates_is_decided_by_their_per_axis_fits(reference, monkeypatch):
+    """seed18739 at 1 year fit the 6-year-old's template (at a scale 13 % too small) a little
+    better than its own, and was rigged at 18.6 %; the per-axis fits of the two tell them apart
+    (rigging.frame.TEMPLATE_NEAR)."""
+    from rigging.pipeline import rig
+    import rigging.frame as FR
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([18739], ["base/m"], reference=reference, units=(), age=0.0)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["template"] == "MakeHuman default human at 1 year"
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.05
+    monkeypatch.setattr(FR, "TEMPLATE_NEAR", 0.0)
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["frame"]["template"] == "MakeHuman default human at 6 years"
+    assert _err(r.rig.fp_positions, face.fp_true) > 0.1
+
+
 def test_a_babys_bust_that_the_default_template_matches_poorly_is_looked_at_again(reference, monkeypatch):
     """seed18714's bust at 1 year: the default face's depth template matched it at 0.37 (under
     NO_FACE_NCC: refused, though its own template fit it at 0.008 IOD and its FPs land at 1.1 %);
