@@ -129,6 +129,18 @@ SHIFT_MIN_IOD = 0.03
 #: 0.23 IOD up onto the nose base, FP error 9.0 %). Only for a step (:data:`STEP_SIDE_SHARE`),
 #: as a nose's base is; a crease is the lip line however near the warped nose tip.
 NOSE_GAP_MIN_IOD = 0.06
+#: A lip line this little (IOD) above the warped chin, or below it, is the fold under the lower lip:
+#: a 1-year-old's upper lip may hide the slit in the front view (seed19934's bust and
+#: re-tessellated variant: the mouth moved 0.23-0.24 IOD down onto the fold, level with the warped
+#: chin, FP error 8.4 %); no lip line is used. On 517 fresh targets (seeds 19800-19949 at 1 year,
+#: 19950-19989 at 6 years, 19850-19899 adults, 2-3 variants each) the true lip line lay 0.136 IOD
+#: or more above the warped chin (the median 0.29), the wrong lines found -0.01 (seed19934),
+#: 0.11 (seed19359, not caught), 0.14 and 0.22. Against no such test: seed19934's two targets
+#: 8.46 -> 2.91 % and 8.38 -> 4.16 % (lip bleed 100 -> 0 on the bust); no other change to the bit
+#: on the bench's 240 adult and 120 1-year-old targets, 165 adult ones of 11 mesh kinds (seeds
+#: 19250-19264), 1-year-olds 19300-19329 x 4, 19750-19779 x 4, 19800-19849 x 3, 19900-19949 x 2
+#: and 6-year-olds 19400-19429 x 4, 19780-19799 x 4.
+CHIN_GAP_MIN_IOD = 0.1
 #: The FPs that move with the lip line.
 MOUTH_FPS = ("mouth_corner_l", "mouth_corner_r", "lip_upper_mid", "lip_lower_mid", "lip_upper_l", "lip_upper_r",
              "lip_lower_l", "lip_lower_r")
@@ -621,6 +633,8 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
         shift = line_y - (mid[1] + offset * iod)
         if trace.get("joined") and abs(shift) > JOINED_MAX_SHIFT_IOD * iod:
             return fp, found  # halves of another crease (the nose's base), not the lip line
+        if CHIN_GAP_MIN_IOD and line_y - fp[fp_index("chin"), 1] < CHIN_GAP_MIN_IOD * iod:
+            return fp, found  # the fold below the lower lip, over the chin (CHIN_GAP_MIN_IOD)
     if info is not None:
         xy = np.array([img.xy(r, c) for r, c in zip(rows, cols)])
         # the ends at their sub-pixel columns, on the end rows

@@ -416,6 +416,25 @@ def test_a_near_tie_between_two_younger_templates_is_decided_by_their_per_axis_f
     assert _err(r.rig.fp_positions, face.fp_true) > 0.1
 
 
+def test_the_fold_under_a_babys_lower_lip_is_not_taken_for_its_lip_line(reference, monkeypatch):
+    """seed19934 at 1 year: its upper lip hides the slit in the front view, and the one crease as
+    wide as a mouth is the fold under its lower lip, level with the warped chin; the mouth moved
+    0.24 IOD down onto it (8.5 %, 100 lip-bleed vertices). A line that little above the chin is no
+    lip line (rigging.features.CHIN_GAP_MIN_IOD)."""
+    import rigging.features as F
+    from bench.rig_bench import lip_bleed
+    from rigging.pipeline import rig
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([19934], ["shoulders/mm_moved"], reference=reference, units=(), age=0.0)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.04
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) < 20
+    monkeypatch.setattr(F, "CHIN_GAP_MIN_IOD", 0.0)
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert _err(r.rig.fp_positions, face.fp_true) > 0.07
+
+
 def test_a_babys_bust_that_the_default_template_matches_poorly_is_looked_at_again(reference, monkeypatch):
     """seed18714's bust at 1 year: the default face's depth template matched it at 0.37 (under
     NO_FACE_NCC: refused, though its own template fit it at 0.008 IOD and its FPs land at 1.1 %);
