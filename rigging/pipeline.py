@@ -618,6 +618,20 @@ MOUTH_GAP_MIN_IOD = 0.03
 #: seed12016, which 0.5 edges took for a fifth of the unit: 1.8 -> 2.5 % FP error).
 MOUTH_GAP_MIN_EDGES = 0.75
 MOUTH_OPEN_STRENGTHS = tuple(np.round(np.linspace(0.0, 1.25, 11), 3))
+#: A midline opening at least this tall (IOD; three times a coarse mesh's notch) is the mouth's
+#: opening even where the columns beside it read less: a 2k decimation bridges an open mouth's
+#: sides with long triangles (seed20006/decimated_2k with the unit at full strength: 0.38 IOD at
+#: the midline, none at +-0.12; read closed, FP error 11.9 %). Only where the lower lip closes the
+#: run below (the surface back within MOUTH_GAP_DEPTH_IOD of the upper lip's front): a
+#: 1-year-old's chin recedes further than that behind its upper lip (seed19324, closed: the
+#: midline alone read 1.1 of the unit, FP error 3.8-4.4 -> 13 %). On 60 fresh open mouths (seeds
+#: 20000-20014 x base, face mask, decimated, bust; the unit at 0.3, 0.6 or 1): FP error 1.74 /
+#: 4.51 / 11.9 -> 1.77 / 3.62 / 10.6 % (median / p90 / max), read closed 7 -> 4 (all decimated;
+#: those fixed 8.2-11.9 -> 2.3-3.7 %; the unremeshed ones read a little more open, 0-0.25 %
+#: worse); 60 open 1-year-olds (20015-20029): 4.57 / 14.2 / 19.7 -> 3.04 / 14.0 / 19.7 %. Closed
+#: mouths the same to the bit (the bench's 240 adult and 120 1-year-old targets, 1-year-olds
+#: 19300-19329 x 4 and 19800-19849 x 3).
+MOUTH_GAP_MID_ALONE_IOD = 0.15
 #: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
 #: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median
 #: 1.86 -> 1.65 %, max 7.88 -> 3.10 %: the traced line put the corners 17-21 % IOD off).
@@ -640,8 +654,9 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     near = ((np.abs(v[:, 0] - x0) < (MOUTH_GAP_SIDE_IOD + 0.06) * iod) & (v[:, 1] < top + 0.06 * iod)
             & (v[:, 1] > top - 0.96 * iod))
     faces = faces[near[faces].any(1)]
-    gaps = []
+    gaps, closed = [], []
     for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD):
+        closed.append(False)
         z = vertical_profile(vertices, faces, x0 + dx * iod, top, top - 0.9 * iod, iod) if len(faces) else None
         if z is None or not np.isfinite(z[:head]).any():
             gaps.append(0.0)
@@ -654,7 +669,10 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
             gaps.append(0.0)
             continue
         ends = np.flatnonzero(~deep[idx[0]:])
+        closed[-1] = bool(len(ends))
         gaps.append((int(ends[0]) if len(ends) else len(z) - idx[0]) * PIXEL_IOD)
+    if MOUTH_GAP_MID_ALONE_IOD and gaps[1] >= MOUTH_GAP_MID_ALONE_IOD and closed[1]:
+        return float(gaps[1])  # an opening at the midline far wider than a notch (MOUTH_GAP_MID_ALONE_IOD)
     return float(np.median(gaps))
 
 

@@ -187,6 +187,25 @@ def test_an_open_mouth_is_opened_on_the_reference(faces, reference, strength):
     assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
 
 
+def test_a_coarse_open_mouth_is_read_open_from_its_midline(reference, monkeypatch):
+    """A 2k-triangle decimation of a face with its mouth wide open (the unit at full strength)
+    bridges the opening's sides with long triangles: beside the midline the profile sees no
+    opening, the median of the three columns read it closed, and the rig was registered closed
+    (11.9 %). A midline opening far taller than a notch is read alone (MOUTH_GAP_MID_ALONE_IOD)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20006], ["decimated_2k/mm_moved"], reference=reference, units=("mouth-open",))))
+    v = face.vertices + (face.expressions["mouth-open"] - face.vertices)
+    true = face.fp_true + face.fp_expression_offsets["mouth-open"]
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] > 0.8
+    assert _err(r.rig.fp_positions, true) < 0.04
+    monkeypatch.setattr(P, "MOUTH_GAP_MID_ALONE_IOD", 0.0)
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.08
+
+
 def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, monkeypatch):
     """A 1-year-old (MakeHuman's age slider at 0): its face fits the default human (25 years)
     poorly, and the frame search takes the same human at 1 year (rigging.frame._pick_template).
