@@ -129,7 +129,8 @@ SHIFT_MIN_IOD = 0.03
 #: 0.23 IOD up onto the nose base, FP error 9.0 %). Only for a step (:data:`STEP_SIDE_SHARE`),
 #: as a nose's base is; a crease is the lip line however near the warped nose tip.
 NOSE_GAP_MIN_IOD = 0.06
-#: A lip line this little (IOD) above the warped chin, or below it, is the fold under the lower lip:
+#: A lip line this little (IOD) above the warped chin, or below it, is the fold under the lower lip
+#: (where the warped chin lies below the lip midline FPs' midpoint, as on a face):
 #: a 1-year-old's upper lip may hide the slit in the front view (seed19934's bust and
 #: re-tessellated variant: the mouth moved 0.23-0.24 IOD down onto the fold, level with the warped
 #: chin, FP error 8.4 %); no lip line is used. On 517 fresh targets (seeds 19800-19949 at 1 year,
@@ -633,7 +634,8 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
         shift = line_y - (mid[1] + offset * iod)
         if trace.get("joined") and abs(shift) > JOINED_MAX_SHIFT_IOD * iod:
             return fp, found  # halves of another crease (the nose's base), not the lip line
-        if CHIN_GAP_MIN_IOD and line_y - fp[fp_index("chin"), 1] < CHIN_GAP_MIN_IOD * iod:
+        chin_y = fp[fp_index("chin"), 1]
+        if CHIN_GAP_MIN_IOD and chin_y < mid[1] and line_y - chin_y < CHIN_GAP_MIN_IOD * iod:
             return fp, found  # the fold below the lower lip, over the chin (CHIN_GAP_MIN_IOD)
     if info is not None:
         xy = np.array([img.xy(r, c) for r, c in zip(rows, cols)])

@@ -278,10 +278,13 @@ def test_nose_base_joined_from_its_halves_does_not_move_the_mouth(monkeypatch):
     np.testing.assert_array_equal(new[mouth], fp[mouth])
 
 
-def test_mouth_missed_by_two_lip_heights_next_to_the_mesh_border():
+def test_mouth_missed_by_two_lip_heights_next_to_the_mesh_border(monkeypatch):
     """A long lower face: the warp put the mouth 0.2 IOD too high, so the search band reaches the
     mesh's top border (holes count as deep there, a crease as wide as the mesh). The border is not
-    a crease; the mouth, and the chin and jaw below it, move down onto the lip line."""
+    a crease; the mouth, and the chin and jaw below it, move down onto the lip line. (With the
+    warped chin 0.2 IOD too high as well, the line lies under it, and CHIN_GAP_MIN_IOD takes such a
+    line for the fold under the lower lip: on about 2000 fresh targets the true line lay 0.136 IOD
+    or more above the warped chin, a baby's fold under it. That test is off here.)"""
     v, f = _slit_mesh()
     fp0 = _fps_near(v, f, np.random.default_rng(8))
     fp = fp0.copy()
@@ -289,6 +292,9 @@ def test_mouth_missed_by_two_lip_heights_next_to_the_mesh_border():
     fp[[fp_index(n) for n in F.FOLLOW_MOUTH], :2] = [[0.0, -0.15], [0.2, -0.2], [-0.2, -0.2]]
     fp[lower, 1] += 0.2 * IOD
     fp = SurfaceLocator(v, f).query(fp)[0]
+    refused, found = F.lock_features(v, f, fp, IOD)
+    assert not any(found[n] for n in F.MOUTH_FPS)
+    monkeypatch.setattr(F, "CHIN_GAP_MIN_IOD", 0.0)
     new, found = F.lock_features(v, f, fp, IOD)
     assert all(found[n] for n in F.MOUTH_FPS + ("chin",)), found
     for name, sgn in (("mouth_corner_l", 1.0), ("mouth_corner_r", -1.0)):
