@@ -746,7 +746,8 @@ def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray
     if near is not None and k == near - 1 and templates[0][1] is not None:
         # A near tie with the next younger template: decided by the two's per-axis fits (a
         # 1-year-old fit the 6-year-old's template at too small a scale a little better).
-        pa = [fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T, iterations=AXIS_RANK_ITERATIONS)[3] / unit
+        pa = [fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T,
+                              iterations=AXIS_RANK_ITERATIONS)[3] / unit
               for (p, n, unit), (sim, _, _) in ((templates[j], fits[j]) for j in (k, near))]
         if pa[1] < pa[0]:
             k = near
@@ -916,10 +917,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             found(before)
 
     young_fits: list = []  # (similarity, residual, score, template index) of younger_search
-    young_taken: list = []  # set once younger_search has taken its best fit
-
-    def young_fits_unused() -> bool:
-        return not young_taken
+    young_taken: list = []  # not empty once younger_search has taken its best fit
 
     def best_young() -> tuple | None:
         # The best of younger_search's fits, each over its template's IOD.
@@ -1017,7 +1015,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
                     break
     if not fitted:
         raise ValueError(failures[0] if failures else "no placement of the face template fits the mesh")
-    if young_fits and fitted and (not chosen or (YOUNG_OVER_TURNED and young_fits_unused())):
+    if young_fits and fitted and (not chosen or (YOUNG_OVER_TURNED and not young_taken)):
         # No younger template cleared the bar, and the search found nothing better: its best fit
         # is taken where it fits better than the best placement (upright, better than a turned one
         # by TURNED_MARGIN, as best_fit()). A 1-year-old's body (seed16284) fits its face no
