@@ -742,21 +742,28 @@ def _pick_template(lead: tuple, templates: Sequence[tuple[np.ndarray, np.ndarray
             if TEMPLATE_NEAR and k > 1 and compared[-1] < TEMPLATE_NEAR * min(compared[:-1]):
                 near = k
         start = sim
+    axis_fits: dict[int, float] = {}
+
+    def axis_residual(j: int) -> float:
+        # template j's per-axis fit (fit_axis_scales) from its fit above, over its IOD; once each
+        if j not in axis_fits:
+            p, n, unit = templates[j]
+            sim = fits[j][0]
+            axis_fits[j] = fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T,
+                                           iterations=AXIS_RANK_ITERATIONS)[3] / unit
+        return axis_fits[j]
+
     k = int(np.argmin(compared))
     if near is not None and k == near - 1 and templates[0][1] is not None:
         # A near tie with the next younger template: decided by the two's per-axis fits (a
         # 1-year-old fit the 6-year-old's template at too small a scale a little better).
-        pa = [fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T,
-                              iterations=AXIS_RANK_ITERATIONS)[3] / unit
-              for (p, n, unit), (sim, _, _) in ((templates[j], fits[j]) for j in (k, near))]
-        if pa[1] < pa[0]:
+        if axis_residual(near) < axis_residual(k):
             k = near
     if not k or compared[k] >= TEMPLATE_MARGIN * compared[0] or templates[0][1] is None:
         return 0, compared, fits[0]
     # A face of other proportions fits the default template after its per-axis fit (which the
     # caller does next) as well as a younger one: the choice is confirmed on that fit's residual.
-    axis = [fit_axis_scales(p[pick], n[pick], sim(pts), tn @ sim.rotation.T, iterations=AXIS_RANK_ITERATIONS)[3] / unit
-            for (p, n, unit), (sim, _, _) in ((templates[0], fits[0]), (templates[k], fits[k]))]
+    axis = [axis_residual(0), axis_residual(k)]
     compared += axis
     if axis[1] < (TEMPLATE_SIBLING_AXIS_MARGIN if sibling(k) else TEMPLATE_AXIS_MARGIN) * axis[0]:
         return k, compared, fits[k]
@@ -917,7 +924,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
             found(before)
 
     young_fits: list = []  # (similarity, residual, score, template index) of younger_search
-    young_taken: list = []  # not empty once younger_search has taken its best fit
+    young_taken = False  # whether younger_search has taken its best fit
 
     def best_young() -> tuple | None:
         # The best of younger_search's fits, each over its template's IOD.
@@ -935,7 +942,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         # placement on a small part of a coarse mesh (a hand) may clear the bar, which grows with
         # the edge length it places (seed16229's body: 0.0100 against 0.0101 at five times the
         # face's scale), but it fits worse than the face.
-        nonlocal bar, wide_bar
+        nonlocal bar, wide_bar, young_taken
         if not (pixels and with_rotation):
             return
         for k, alt in enumerate(resolved(), 1):
@@ -950,7 +957,7 @@ def align_to_reference(ref_points: np.ndarray, template: FaceTemplate, vertices:
         lead = best_young()
         if lead is not None and lead[1] <= _orient_bar(alternatives[lead[3] - 1][2], edge, lead[0]):
             take(lead[3], [c[:3] for c in young_fits if c[3] == lead[3]])
-            young_taken.append(True)
+            young_taken = True
             bar = _orient_bar(unit, edge, lead[0])  # the bars in the chosen template's unit
             wide_bar = max(WIDE_SEARCH_RESIDUAL_IOD * unit, bar)
 
