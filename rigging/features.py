@@ -24,6 +24,11 @@ frame (the face looks down +Z, +Y up):
   reference's own rule (most anterior point of the lip, :func:`lip_points`) and a chin rule
   (:func:`lock_chin`) are here but off, measured worse (:data:`LOCK_LIPS`, :data:`LOCK_CHIN`).
 
+The lips' FPs that these rules move across the face, their depth unchanged, then take the change
+of the front-most surface's depth between where they were and where they went
+(:func:`follow_front_depth`, :data:`DEPTH_FOLLOWS`), so that they are snapped to the front of the
+lips rather than to whatever lies nearest behind them.
+
 A rule only moves an FP when its feature is clearly found near the warp's estimate (the chin's:
 within :data:`CHIN_TURN_MAX_MOVE_IOD`); otherwise the warp's estimate stays.
 
@@ -702,7 +707,7 @@ def vertical_profile(vertices: np.ndarray, faces: np.ndarray, x: float, top: flo
     h = int(round((top - bottom) / pix))
     v = vertices
     inb = (np.abs(v[:, 0] - x) < 0.05 * iod) & (v[:, 1] < top + 0.05 * iod) & (v[:, 1] > bottom - 0.05 * iod)
-    sel = faces[inb[faces].any(1)]
+    sel = faces[inb[faces[:, 0]] | inb[faces[:, 1]] | inb[faces[:, 2]]]  # inb[faces].any(1), faster
     if len(sel) == 0:
         return None
     depth, _ = rasterize_depth(v, sel, ((x - hw, x + hw), (bottom, top)), (h, 5))
@@ -936,6 +941,7 @@ def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
     Returns (fp (30, 3) copy with the found FPs moved, not yet snapped; dict FP name -> moved).
     """
     info = {} if info is None else info
+    fp_in = np.array(fp, dtype=np.float64)
     fp, found = lock_mouth_features(vertices, faces, fp, iod, info=info, line_offset=line_offset,
                                     corner_offsets=corner_offsets)
     shift = info.get("mouth_shift")
@@ -959,7 +965,80 @@ def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
             # a jaw point that followed the mouth stays locked where the jaw rule finds nothing
             fp, jaw_found = lock_jaw(vertices, faces, fp, iod, side)
             found[f"jaw_{side}"] = jaw_found or found.get(f"jaw_{side}", False)
+    if DEPTH_FOLLOWS:
+        fp = follow_front_depth(vertices, faces, fp_in, fp, iod)
     return fp, found
+
+
+#: Whether an FP the rules moved across the face (x, y) with its depth unchanged takes the change
+#: of the surface's front-most depth between where it was and where it went (:func:`follow_front_depth`).
+DEPTH_FOLLOWS = True
+#: ... where it moved at least this far in x, y.
+DEPTH_FOLLOW_MIN_MOVE_IOD = 0.005
+#: ... among these (the lips' and corners', on the front of the face; the chin and the jaw points lie
+#: where the front-most surface drops to the neck)
+DEPTH_FOLLOW_FPS = MOUTH_FPS
+#: ... and by no more than this.
+DEPTH_FOLLOW_MAX_IOD = 0.1
+#: :func:`front_depth` looks at the triangles with a corner this near the FPs' box (a 2k-triangle
+#: face's edges are about 0.05 IOD long).
+DEPTH_FOLLOW_REACH_IOD = 0.15
+
+
+def front_depth(vertices: np.ndarray, faces: np.ndarray, xy: np.ndarray, reach: float) -> np.ndarray:
+    """(k,) the front-most surface depth (z) at each of the points ``xy`` (k, 2) seen from the front
+    (reference frame), NaN where no triangle covers it. Only the triangles with a corner within
+    ``reach`` (x or y) of the points' box are looked at (so the cost follows that box, not the mesh)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    out = np.full(len(xy), np.nan)
+    if not len(xy) or not len(f):
+        return out
+    lo, hi = xy.min(0) - reach, xy.max(0) + reach
+    x, y = v[:, 0], v[:, 1]
+    inb = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
+    tri = v[f[inb[f[:, 0]] | inb[f[:, 1]] | inb[f[:, 2]]]]  # (m, 3, 3)
+    tx, ty = tri[:, :, 0], tri[:, :, 1]
+    x0, x1, y0, y1 = tx.min(1), tx.max(1), ty.min(1), ty.max(1)
+    for i, p in enumerate(xy):
+        t = tri[(x0 <= p[0]) & (p[0] <= x1) & (y0 <= p[1]) & (p[1] <= y1)]
+        if not len(t):
+            continue
+        a, b, c = t[:, 0, :2], t[:, 1, :2], t[:, 2, :2]
+        den = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w0 = ((b[:, 1] - c[:, 1]) * (p[0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (p[1] - c[:, 1])) / den
+            w1 = ((c[:, 1] - a[:, 1]) * (p[0] - c[:, 0]) + (a[:, 0] - c[:, 0]) * (p[1] - c[:, 1])) / den
+        w2 = 1.0 - w0 - w1
+        inside = (np.abs(den) > 0) & (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+        if inside.any():
+            z = w0 * t[:, 0, 2] + w1 * t[:, 1, 2] + w2 * t[:, 2, 2]
+            out[i] = float(z[inside].max())
+    return out
+
+
+def follow_front_depth(vertices: np.ndarray, faces: np.ndarray, before: np.ndarray, after: np.ndarray,
+                       iod: float) -> np.ndarray:
+    """``after`` (30, 3) with the depth of each FP that moved in x, y (by
+    :data:`DEPTH_FOLLOW_MIN_MOVE_IOD` or more) but kept its depth changed by as much as the front-most
+    surface's depth changes between ``before`` and ``after``.
+
+    The rules above move FPs in the frontal plane: a whole mouth 0.1 IOD lower than its lip line says
+    goes up, its z kept. Snapped to the closest surface point from there, a lower lip ended on the
+    mouth's inner wall (seed20087: the lower lip's FPs 8 % of the IOD behind the lips, on a
+    back-facing triangle; its per-face deformation ratio 1.34)."""
+    after = np.array(after, dtype=np.float64)
+    moved = (np.linalg.norm(after[:, :2] - before[:, :2], axis=1) >= DEPTH_FOLLOW_MIN_MOVE_IOD * iod) \
+        & (after[:, 2] == before[:, 2]) & np.isin(np.arange(len(after)), [fp_index(n) for n in DEPTH_FOLLOW_FPS])
+    k = np.flatnonzero(moved)
+    if not len(k):
+        return after
+    z = front_depth(vertices, faces, np.vstack([after[k, :2], before[k, :2]]), DEPTH_FOLLOW_REACH_IOD * iod)
+    dz = z[:len(k)] - z[len(k):]
+    ok = np.isfinite(dz) & (np.abs(dz) <= DEPTH_FOLLOW_MAX_IOD * iod)
+    after[k[ok], 2] += dz[ok]
+    return after
 
 
 #: FPs below the mouth that move with it when the whole mouth follows its lip line (before the jaw

@@ -653,7 +653,7 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     v = vertices
     near = ((np.abs(v[:, 0] - x0) < (MOUTH_GAP_SIDE_IOD + 0.06) * iod) & (v[:, 1] < top + 0.06 * iod)
             & (v[:, 1] > top - 0.96 * iod))
-    faces = faces[near[faces].any(1)]
+    faces = faces[near[faces[:, 0]] | near[faces[:, 1]] | near[faces[:, 2]]]
     gaps, closed = [], []
     for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD):
         closed.append(False)

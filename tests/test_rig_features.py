@@ -98,6 +98,47 @@ def test_mouth_missed_by_a_lip_height_follows_the_lip_line():
         assert abs(new[fp_index(name), 1] - y) < 0.05 * IOD, (name, new[fp_index(name)])
 
 
+def test_front_depth_is_the_front_most_surface():
+    """rigging.features.front_depth: the nearer of two layers, NaN beside the mesh."""
+    v, f = _slit_mesh()
+    back = v.copy()
+    back[:, 2] -= 0.3
+    vv, ff = np.vstack([v, back]), np.vstack([f, f[:, ::-1] + len(v)])
+    xy = np.array([[0.05, 0.1], [-0.3, -0.2], [2.0, 0.0]])
+    z = F.front_depth(vv, ff, xy, 0.1)
+    want = 0.1 * np.exp(-(xy[:2] ** 2).sum(1) / 0.3 ** 2)
+    assert np.allclose(z[:2], want, atol=2e-4), (z, want)
+    assert np.isnan(z[2])
+
+
+def test_mouth_fps_moved_across_the_face_follow_its_front_surface(monkeypatch):
+    """The whole mouth goes down 0.1 IOD onto its lip line, its depth kept: on a surface that leans
+    back by 0.03 IOD per 0.1 downwards, each mouth FP's depth changes as the front surface's
+    does (rigging.features.DEPTH_FOLLOWS), so that it is snapped to the front, not to what lies
+    nearest behind it; the chin, which followed the mouth, keeps its depth."""
+    v, f = _slit_mesh()
+    v[:, 2] += 0.3 * v[:, 1]  # the face leans back
+    fp0 = _fps_near(v, f, np.random.default_rng(6))
+    fp = fp0.copy()
+    mouth = [fp_index(n) for n in F.MOUTH_FPS]
+    fp[mouth, 1] += 0.1 * IOD
+    fp = SurfaceLocator(v, f).query(fp)[0]
+    chin = fp_index("chin")
+    fp[chin] = [0.0, -0.3, -0.09]
+    new, found = F.lock_features(v, f, fp, IOD)
+    assert all(found[n] for n in F.MOUTH_FPS), found
+    # (the corners take their depth from the mouth's depth image: in the crease)
+    moved = [fp_index(n) for n in F.MOUTH_FPS if not n.startswith("mouth_corner")]
+    assert min(np.linalg.norm(new[moved, :2] - fp[moved, :2], axis=1)) > 0.05
+    front = F.front_depth(v, f, new[moved, :2], 0.1)
+    assert np.abs(new[moved, 2] - front).max() < 0.004 * IOD, new[moved, 2] - front
+    assert (fp[moved, 2] - new[moved, 2]).min() > 0.01 * IOD  # they did move back with the surface
+    assert new[chin, 2] == fp[chin, 2]
+    monkeypatch.setattr(F, "DEPTH_FOLLOWS", False)
+    kept, _ = F.lock_features(v, f, fp, IOD)
+    assert np.abs(kept[moved, 2] - fp[moved, 2]).max() < 1e-12
+
+
 def test_step_just_below_the_nose_tip_is_not_the_lip_line():
     """The only wide crease lies 0.15 IOD above the warped mouth, just below the nose tip. A step
     (the surface below it behind, as at a nose's base) there is the nose's base, so the mouth is not

@@ -454,6 +454,28 @@ def test_the_fold_under_a_babys_lower_lip_is_not_taken_for_its_lip_line(referenc
     assert _err(r.rig.fp_positions, face.fp_true) > 0.07
 
 
+def test_a_lower_lip_moved_onto_its_lip_line_stays_on_the_front_of_the_lips(reference, monkeypatch):
+    """seed20087: the registration put its mouth 0.08 IOD low and 0.05 behind; the lip line moved it
+    up with its depth kept, and snapped from there its lower lip's FPs lay on the mouth's inner wall,
+    0.08 IOD behind the lips. They follow the front surface's depth now (DEPTH_FOLLOWS)."""
+    import rigging.features as F
+    from rigging.pipeline import rig
+    from rigging.rig import fp_index
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20087], ["base/m"], reference=reference, units=())))
+    lower = [fp_index(n) for n in ("lip_lower_l", "lip_lower_r", "lip_lower_mid")]
+    iod = np.linalg.norm(face.fp_true[8] - face.fp_true[9])
+
+    def lower_err():
+        r = rig(_mesh(face.vertices, face.faces), reference)
+        return np.linalg.norm(r.rig.fp_positions[lower] - face.fp_true[lower], axis=1).max() / iod
+
+    assert lower_err() < 0.04
+    monkeypatch.setattr(F, "DEPTH_FOLLOWS", False)
+    assert lower_err() > 0.06
+
+
 def test_a_babys_bust_that_the_default_template_matches_poorly_is_looked_at_again(reference, monkeypatch):
     """seed18714's bust at 1 year: the default face's depth template matched it at 0.37 (under
     NO_FACE_NCC: refused, though its own template fit it at 0.008 IOD and its FPs land at 1.1 %);
