@@ -718,6 +718,30 @@ class _InverseWarp:
         return self._warp(p)
 
 
+#: Where the whole mouth followed its lip line (rigging.features: the registration missed it by
+#: more than a lip height), the refinement's mesh so far is moved with it before the anchored rounds
+#: (:func:`_patch_with_mouth_shift`): anchored by the mouth's FPs alone, the skin between the nose
+#: and the lips stayed where the first rounds had put it, squeezed (seed20087: its philtrum's
+#: vertices took the nose's weights, weight error 0.084, deformation ratio 1.33).
+MOUTH_SHIFT_CARRIES_PATCH = True
+
+
+def _patch_with_mouth_shift(x: np.ndarray, fp: np.ndarray, shift: float, iod: float) -> np.ndarray:
+    """``x`` (the refinement's mesh, target frame) moved by ``shift`` in y over the mouth and what
+    lies below it: fully from the upper lip's midpoint (``fp``: the FPs before the shift) down,
+    fading to nothing at the nostrils' height, and sideways from 0.1 IOD beyond the mouth corners
+    to 0.5 IOD beyond them."""
+    ny = 0.5 * (fp[fp_index("nostril_l"), 1] + fp[fp_index("nostril_r"), 1])
+    uy = fp[fp_index("lip_upper_mid"), 1]
+    cl, cr = fp[fp_index("mouth_corner_l")], fp[fp_index("mouth_corner_r")]
+    cx, half = 0.5 * (cl[0] + cr[0]), 0.5 * abs(cl[0] - cr[0])
+    wy = np.clip((ny - x[:, 1]) / max(ny - uy, 1e-3 * iod), 0.0, 1.0)
+    wx = np.clip(1.0 - (np.abs(x[:, 0] - cx) - half - 0.1 * iod) / (0.4 * iod), 0.0, 1.0)
+    out = x.copy()
+    out[:, 1] += wy * wx * shift
+    return out
+
+
 def rig(target, reference: Rig | None = None, *, method: str = "full",
         progress: Callable[[str, float], None] | None = None, cancel: Callable[[], bool] | None = None,
         depth_fn: DepthFn | None = None, debug_dir=None, image_size: tuple[int, int] | None = None,
@@ -984,6 +1008,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         moved = np.flatnonzero([locked.get(n, False) for n in FP_NAMES])
         locked_pos = tloc.query(fp_lock[moved])[0] if len(moved) else np.zeros((0, 3))
         reanchor = bool(len(moved))
+        if MOUTH_SHIFT_CARRIES_PATCH and feature_info.get("mouth_shift") is not None:
+            xdef = _patch_with_mouth_shift(xdef, fp_est, float(feature_info["mouth_shift"]), iod)
         if not reanchor and k_lock < len(head):
             xdef, resid = mesh_nicp(fv, ff, x0.copy(), tloc, fnorm, tp, tn, anchors_s, anchors_t, iod,
                                     tar_vertex_normals=tn_v, schedule=tuple((a, b, 1) for a, b in head[k_lock:]),

@@ -476,6 +476,26 @@ def test_a_lower_lip_moved_onto_its_lip_line_stays_on_the_front_of_the_lips(refe
     assert lower_err() > 0.06
 
 
+def test_the_skin_between_nose_and_lips_follows_a_mouth_moved_onto_its_lip_line(reference, monkeypatch):
+    """seed20087: the first rounds of the refinement put its mouth 0.1 IOD low; the lip line moved
+    the mouth's FPs up, and anchored by them alone the refinement left its philtrum squeezed below
+    the nose, its vertices with the nose's and nostrils' weights (weight error 0.084, deformation
+    ratio 1.33). The refinement's mesh now moves with the mouth (MOUTH_SHIFT_CARRIES_PATCH)."""
+    import rigging.pipeline as P
+    from bench.rig_bench import weight_error
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20087], ["base/m"], reference=reference, units=())))
+
+    def werr():
+        r = P.rig(_mesh(face.vertices, face.faces), reference)
+        return weight_error(r.rig.dense_weights(), face.weights_true)
+
+    assert werr() < 0.05
+    monkeypatch.setattr(P, "MOUTH_SHIFT_CARRIES_PATCH", False)
+    assert werr() > 0.07
+
+
 def test_a_babys_bust_that_the_default_template_matches_poorly_is_looked_at_again(reference, monkeypatch):
     """seed18714's bust at 1 year: the default face's depth template matched it at 0.37 (under
     NO_FACE_NCC: refused, though its own template fit it at 0.008 IOD and its FPs land at 1.1 %);
