@@ -632,6 +632,16 @@ MOUTH_OPEN_STRENGTHS = tuple(np.round(np.linspace(0.0, 1.25, 11), 3))
 #: mouths the same to the bit (the bench's 240 adult and 120 1-year-old targets, 1-year-olds
 #: 19300-19329 x 4 and 19800-19849 x 3).
 MOUTH_GAP_MID_ALONE_IOD = 0.15
+#: ... and only an opening wider than a notch: one of the columns this far (IOD) to either side of
+#: the midline reads at least MOUTH_GAP_MID_ALONE_NEAR_SHARE of it. A closed mouth decimated to 2k
+#: showed the mouth's inside through a notch in its lower lip a column wide (seed20125/decimated_2k:
+#: 0.21 IOD at the midline, 0.01 and 0 at +-0.02 IOD; read 0.64 of the unit, FP error 1.30 ->
+#: 5.29 %; seed20058's, 0.10, under the bar). The open mouths that the rule above reads alone
+#: (adults' seeds 20002, 20006, 20012, 20020 decimated, a 1-year-old's bust 20024) read 0.68-1.1
+#: of their midline's at both +-0.04 IOD; two 1-year-olds' decimated ones, their opening off the
+#: nose tip's x, 0.35 and 0.45 on one side, 0.96 and 1.0 on the other (seeds 20017, 20029).
+MOUTH_GAP_MID_ALONE_NEAR_IOD = 0.04
+MOUTH_GAP_MID_ALONE_NEAR_SHARE = 0.5
 #: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
 #: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median
 #: 1.86 -> 1.65 %, max 7.88 -> 3.10 %: the traced line put the corners 17-21 % IOD off).
@@ -643,7 +653,8 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     the midline profile below the upper lip and on two beside it (MOUTH_GAP_SIDE_IOD to either
     side), the height of the run lying MOUTH_GAP_DEPTH_IOD behind the upper lip's front (or with no
     surface) that starts within MOUTH_GAP_START_IOD of it; the median of the three (a coarse
-    mesh's notch in the slit opens one column, an open mouth all three)."""
+    mesh's notch in the slit opens one column, an open mouth all three), or the midline's alone
+    (MOUTH_GAP_MID_ALONE_IOD, MOUTH_GAP_MID_ALONE_NEAR_IOD)."""
     from rigging.features import PIXEL_IOD, vertical_profile
 
     top = fp[fp_index("lip_upper_mid"), 1] + 0.03 * iod
@@ -654,25 +665,32 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     near = ((np.abs(v[:, 0] - x0) < (MOUTH_GAP_SIDE_IOD + 0.06) * iod) & (v[:, 1] < top + 0.06 * iod)
             & (v[:, 1] > top - 0.96 * iod))
     faces = faces[near[faces[:, 0]] | near[faces[:, 1]] | near[faces[:, 2]]]
-    gaps, closed = [], []
-    for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD):
-        closed.append(False)
+
+    def column(dx: float) -> tuple[float, bool]:
+        """(the opening's height at x0 + dx IOD, whether surface closes it below)"""
         z = vertical_profile(vertices, faces, x0 + dx * iod, top, top - 0.9 * iod, iod) if len(faces) else None
         if z is None or not np.isfinite(z[:head]).any():
-            gaps.append(0.0)
-            continue
+            return 0.0, False
         front = np.nanmax(z[:head])
         with np.errstate(invalid="ignore"):
             deep = ~(z > front - MOUTH_GAP_DEPTH_IOD * iod)  # NaN (no surface) counts as deep
         idx = np.flatnonzero(deep)
         if len(idx) == 0 or idx[0] * PIXEL_IOD > MOUTH_GAP_START_IOD:
-            gaps.append(0.0)
-            continue
+            return 0.0, False
         ends = np.flatnonzero(~deep[idx[0]:])
-        closed[-1] = bool(len(ends))
-        gaps.append((int(ends[0]) if len(ends) else len(z) - idx[0]) * PIXEL_IOD)
-    if MOUTH_GAP_MID_ALONE_IOD and gaps[1] >= MOUTH_GAP_MID_ALONE_IOD and closed[1]:
-        return float(gaps[1])  # an opening at the midline far wider than a notch (MOUTH_GAP_MID_ALONE_IOD)
+        return (int(ends[0]) if len(ends) else len(z) - idx[0]) * PIXEL_IOD, bool(len(ends))
+
+    cols = [column(dx) for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD)]
+    gaps = [g for g, _ in cols]
+    mid, closed = cols[1]
+    if MOUTH_GAP_MID_ALONE_IOD and mid >= MOUTH_GAP_MID_ALONE_IOD and closed:
+        # an opening at the midline far wider than a notch (MOUTH_GAP_MID_ALONE_IOD), and as wide as
+        # a mouth's where the columns beside it read less: open next to the midline too
+        # (MOUTH_GAP_MID_ALONE_NEAR_IOD)
+        d = MOUTH_GAP_MID_ALONE_NEAR_IOD
+        if (not d or mid <= np.median(gaps)
+                or max(column(-d)[0], column(d)[0]) >= MOUTH_GAP_MID_ALONE_NEAR_SHARE * mid):
+            return float(mid)
     return float(np.median(gaps))
 
 

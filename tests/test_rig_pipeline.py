@@ -206,6 +206,22 @@ def test_a_coarse_open_mouth_is_read_open_from_its_midline(reference, monkeypatc
     assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.08
 
 
+def test_a_notch_in_a_coarse_closed_mouth_is_not_read_as_its_opening(reference, monkeypatch):
+    """seed20125 decimated to 2k, its mouth closed: the decimation opened a notch a column wide in
+    its lower lip, 0.21 IOD tall at the midline, and the midline's reading alone took it for the
+    mouth's opening (0.64 of the unit: 5.29 %). The columns 0.04 IOD beside the midline see no
+    opening there (MOUTH_GAP_MID_ALONE_NEAR_IOD)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20125], ["decimated_2k/mm_shifted"], reference=reference, units=())))
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, face.fp_true) < 0.02
+    monkeypatch.setattr(P, "MOUTH_GAP_MID_ALONE_NEAR_IOD", 0.0)
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["mouth_open"] > 0.4 and _err(r.rig.fp_positions, face.fp_true) > 0.04
+
+
 def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, monkeypatch):
     """A 1-year-old (MakeHuman's age slider at 0): its face fits the default human (25 years)
     poorly, and the frame search takes the same human at 1 year (rigging.frame._pick_template).
