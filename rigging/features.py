@@ -972,11 +972,17 @@ def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
 
 #: Whether an FP the rules moved across the face (x, y) with its depth unchanged takes the change
 #: of the surface's front-most depth between where it was and where it went (:func:`follow_front_depth`).
+#: Measured against the code before: the bench's 240 adult targets (seeds 12000-12039 x 6 variants)
+#: 163 changed, 31 better and 9 worse by more than 0.02 %, median 1.389 -> 1.382 %, lip bleed 181 ->
+#: 183 (seed12018/decimated, not touching); fresh adults (20050-20089 x 6) 102 + 53 changed, mean
+#: -0.003 and -0.02 %; the bench's 1-year-olds (12000-12019 x 6) 21 better, 26 worse, median 2.006 ->
+#: 1.971 %. Weight errors the same to 0.0001.
 DEPTH_FOLLOWS = True
 #: ... where it moved at least this far in x, y.
 DEPTH_FOLLOW_MIN_MOVE_IOD = 0.005
-#: ... among these (the lips' and corners', on the front of the face; the chin and the jaw points lie
-#: where the front-most surface drops to the neck)
+#: ... among these (the lips' and corners', on the front of the face; not the chin and the jaw
+#: points, which lie where the front-most surface drops to the neck: with them, seed20083's face
+#: crop put its jaw points 0.87 IOD behind, 0.63 -> 6.0 %)
 DEPTH_FOLLOW_FPS = MOUTH_FPS
 #: ... and by no more than this.
 DEPTH_FOLLOW_MAX_IOD = 0.1
@@ -1026,8 +1032,8 @@ def follow_front_depth(vertices: np.ndarray, faces: np.ndarray, before: np.ndarr
 
     The rules above move FPs in the frontal plane: a whole mouth 0.1 IOD lower than its lip line says
     goes up, its z kept. Snapped to the closest surface point from there, a lower lip ended on the
-    mouth's inner wall (seed20087: the lower lip's FPs 8 % of the IOD behind the lips, on a
-    back-facing triangle; its per-face deformation ratio 1.34)."""
+    mouth's inner wall (seed20087: the lower lip's FPs 7-8 % of the IOD off, behind the lips on
+    back-facing triangles; now 1.3-2.4 %, the face's mean 2.29 -> 1.86 %)."""
     after = np.array(after, dtype=np.float64)
     moved = (np.linalg.norm(after[:, :2] - before[:, :2], axis=1) >= DEPTH_FOLLOW_MIN_MOVE_IOD * iod) \
         & (after[:, 2] == before[:, 2]) & np.isin(np.arange(len(after)), [fp_index(n) for n in DEPTH_FOLLOW_FPS])

@@ -740,12 +740,19 @@ class _InverseWarp:
 #: more than a lip height), the refinement's mesh so far is moved with it before the anchored rounds
 #: (:func:`_patch_with_mouth_shift`): anchored by the mouth's FPs alone, the skin between the nose
 #: and the lips stayed where the first rounds had put it, squeezed (seed20087: its philtrum's
-#: vertices took the nose's weights, weight error 0.084, deformation ratio 1.33).
+#: vertices took the nose's weights, weight error 0.084 -> 0.038, its deformation ratio 1.33 ->
+#: 1.07). It runs on about one face in twenty. Against the code before: the bench's 240 adult
+#: targets 12 changed (weight error 0.0339 -> 0.0336, deformation 1.0456 -> 1.0436, FP error
+#: median the same); fresh adults (20050-20089 x 6) weight error 0.0365 -> 0.0350, the changed
+#: FP errors 24 better, 2 worse (seed20081/base 1.55 -> 1.74 %); the bench's 1-year-olds weight
+#: error 0.0595 -> 0.0584, deformation 1.100 -> 1.087, 8 of 12 changed a little worse in FP error
+#: (seed12019's nostrils 0.4 -> 1.3 %, from the nostrils' height as the top of the fade, 3.7 % from
+#: the nose tip's).
 MOUTH_SHIFT_CARRIES_PATCH = True
 
 
 def _patch_with_mouth_shift(x: np.ndarray, fp: np.ndarray, shift: float, iod: float) -> np.ndarray:
-    """``x`` (the refinement's mesh, target frame) moved by ``shift`` in y over the mouth and what
+    """``x`` (the refinement's mesh on the target, reference frame) moved by ``shift`` in y over the mouth and what
     lies below it: fully from the upper lip's midpoint (``fp``: the FPs before the shift) down,
     fading to nothing at the nostrils' height, and sideways from 0.1 IOD beyond the mouth corners
     to 0.5 IOD beyond them."""
