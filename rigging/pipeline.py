@@ -753,9 +753,9 @@ MOUTH_SHIFT_CARRIES_PATCH = True
 
 def _patch_with_mouth_shift(x: np.ndarray, fp: np.ndarray, shift: float, iod: float) -> np.ndarray:
     """``x`` (the refinement's mesh on the target, reference frame) moved by ``shift`` in y over
-    the mouth and what lies below it: fully from the upper lip's midpoint (``fp``: the FPs before the shift) down,
-    fading to nothing at the nostrils' height, and sideways from 0.1 IOD beyond the mouth corners
-    to 0.5 IOD beyond them."""
+    the mouth and what lies below it: fully from the upper lip's midpoint (``fp``: the FPs before
+    the shift) down, fading to nothing at the nostrils' height, and sideways from 0.1 IOD beyond
+    the mouth corners to 0.5 IOD beyond them."""
     ny = 0.5 * (fp[fp_index("nostril_l"), 1] + fp[fp_index("nostril_r"), 1])
     uy = fp[fp_index("lip_upper_mid"), 1]
     cl, cr = fp[fp_index("mouth_corner_l")], fp[fp_index("mouth_corner_r")]
