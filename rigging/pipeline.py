@@ -642,19 +642,41 @@ MOUTH_GAP_MID_ALONE_IOD = 0.15
 #: nose tip's x, 0.35 and 0.45 on one side, 0.96 and 1.0 on the other (seeds 20017, 20029).
 MOUTH_GAP_MID_ALONE_NEAR_IOD = 0.04
 MOUTH_GAP_MID_ALONE_NEAR_SHARE = 0.5
+#: A 2k decimation may bridge an open mouth at the midline and at +-MOUTH_GAP_SIDE_IOD alike
+#: (seeds 20003 and 20009 with the unit at full strength: read closed, 10.7 %) and leave it open
+#: between, and a 1-year-old's small mouth may open between them alone (seed20021 at 0.3: 14 %):
+#: the opening is also read on this many columns evenly over the same width, as the
+#: MOUTH_GAP_RANK-th tallest that the lower lip closes below (a closed mouth's notch opens one
+#: column), where that reads more (0: off). On the open mouths of seeds 20000-20029 (x decimated,
+#: base, face mask, bust; the unit at 0.3, 0.6 or 1): adults 1.72 / 3.67 / 10.71 -> 1.72 / 3.57 /
+#: 6.96 % (read closed 8 -> 4, every one decimated; the unremeshed ones' paired mean -0.002 to
+#: +0.018 %), 1-year-olds (20015-20029) 3.05 / 13.99 / 19.79 -> 2.79 / 11.28 / 19.79 % (read closed
+#: 10 -> 4). On closed mouths the rank read at most 0.028 IOD where the bar was 0.036 (240 adult
+#: targets, seeds 20050-20109 x decimated, re-tessellated, base, face mask) and 0.021 against 0.037
+#: (80 1-year-olds, 20140-20159): the 120 decimated and re-tessellated adults rigged the same to
+#: the bit.
+MOUTH_GAP_COLUMNS = 13
+MOUTH_GAP_RANK = 3
+#: ... read where one of the three columns opens (MOUTH_GAP_MIN_IOD), or on a mesh this coarse
+#: (median edge, IOD; 2k decimations 0.105-0.12, the speed bench's 12k face 0.048): a closed mouth
+#: on a finer mesh costs nothing more.
+MOUTH_GAP_COARSE_EDGE_IOD = 0.08
 #: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
 #: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median
 #: 1.86 -> 1.65 %, max 7.88 -> 3.10 %: the traced line put the corners 17-21 % IOD off).
 MOUTH_OPEN_LOCKS = False
 
 
-def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float) -> float:
+def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: float,
+              edge_iod: float | None = None) -> float:
     """How far the mouth is open (IOD), in the reference frame with the reference's FPs ``fp``: on
     the midline profile below the upper lip and on two beside it (MOUTH_GAP_SIDE_IOD to either
     side), the height of the run lying MOUTH_GAP_DEPTH_IOD behind the upper lip's front (or with no
     surface) that starts within MOUTH_GAP_START_IOD of it; the median of the three (a coarse
     mesh's notch in the slit opens one column, an open mouth all three), or the midline's alone
-    (MOUTH_GAP_MID_ALONE_IOD, MOUTH_GAP_MID_ALONE_NEAR_IOD)."""
+    (MOUTH_GAP_MID_ALONE_IOD, MOUTH_GAP_MID_ALONE_NEAR_IOD), or what MOUTH_GAP_COLUMNS read across
+    the mouth where that is more (where one of the three opens, or the mesh's median edge,
+    ``edge_iod``, is MOUTH_GAP_COARSE_EDGE_IOD or longer)."""
     from rigging.features import PIXEL_IOD, vertical_profile
 
     top = fp[fp_index("lip_upper_mid"), 1] + 0.03 * iod
@@ -668,7 +690,10 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
 
     def column(dx: float) -> tuple[float, bool]:
         """(the opening's height at x0 + dx IOD, whether surface closes it below)"""
-        z = vertical_profile(vertices, faces, x0 + dx * iod, top, top - 0.9 * iod, iod) if len(faces) else None
+        return opening(vertical_profile(vertices, faces, x0 + dx * iod, top, top - 0.9 * iod, iod)
+                       if len(faces) else None)
+
+    def opening(z: np.ndarray | None) -> tuple[float, bool]:
         if z is None or not np.isfinite(z[:head]).any():
             return 0.0, False
         front = np.nanmax(z[:head])
@@ -683,6 +708,16 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     cols = [column(dx) for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD)]
     gaps = [g for g, _ in cols]
     mid, closed = cols[1]
+    wide = 0.0
+    if MOUTH_GAP_COLUMNS > 3 and (max(gaps) >= MOUTH_GAP_MIN_IOD
+                                  or (edge_iod is not None and edge_iod >= MOUTH_GAP_COARSE_EDGE_IOD)):
+        # Across the mouth's middle (MOUTH_GAP_COLUMNS, the three among them): the
+        # MOUTH_GAP_RANK-th tallest opening that the lower lip closes below.
+        n = MOUTH_GAP_COLUMNS
+        across = list(cols)
+        across += [column(-MOUTH_GAP_SIDE_IOD + 2 * MOUTH_GAP_SIDE_IOD * i / (n - 1))
+                   for i in range(1, n - 1) if 2 * i != n - 1]
+        wide = sorted((g if c else 0.0) for g, c in across)[-MOUTH_GAP_RANK]
     if MOUTH_GAP_MID_ALONE_IOD and mid >= MOUTH_GAP_MID_ALONE_IOD and closed:
         # an opening at the midline far wider than a notch (MOUTH_GAP_MID_ALONE_IOD), and as wide as
         # a mouth's where the columns beside it read less: open next to the midline too
@@ -690,8 +725,8 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
         d = MOUTH_GAP_MID_ALONE_NEAR_IOD
         if (not d or mid <= np.median(gaps)
                 or max(column(-d)[0], column(d)[0]) >= MOUTH_GAP_MID_ALONE_NEAR_SHARE * mid):
-            return float(mid)
-    return float(np.median(gaps))
+            return float(max(mid, wide))
+    return float(max(np.median(gaps), wide))
 
 
 def _mouth_opening(rc: "_RefCache", v: np.ndarray, f: np.ndarray, iod: float) -> float:
@@ -699,8 +734,9 @@ def _mouth_opening(rc: "_RefCache", v: np.ndarray, f: np.ndarray, iod: float) ->
     (in the reference frame), interpolated; 0 for a closed mouth or a reference without the unit."""
     if rc.mouth_open is None:
         return 0.0
-    g = mouth_gap(v, f, rc.ref.fp_positions, iod)
-    if g < max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * median_edge_length(v, f) / iod):
+    edge = median_edge_length(v, f) / iod
+    g = mouth_gap(v, f, rc.ref.fp_positions, iod, edge_iod=edge)
+    if g < max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * edge):
         return 0.0
     return float(np.interp(g, rc.mouth_gaps, MOUTH_OPEN_STRENGTHS))  # the curve built when first needed
 

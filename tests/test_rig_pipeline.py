@@ -201,7 +201,27 @@ def test_a_coarse_open_mouth_is_read_open_from_its_midline(reference, monkeypatc
     r = P.rig(_mesh(v, face.faces), reference)
     assert r.report["mouth_open"] > 0.8
     assert _err(r.rig.fp_positions, true) < 0.04
+    monkeypatch.setattr(P, "MOUTH_GAP_COLUMNS", 0)  # (which reads it open too)
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] > 0.8
     monkeypatch.setattr(P, "MOUTH_GAP_MID_ALONE_IOD", 0.0)
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.08
+
+
+def test_a_coarse_open_mouth_bridged_at_the_midline_is_read_open_between(reference, monkeypatch):
+    """seed20003 decimated to 2k with its mouth wide open: long triangles bridge the opening at the
+    midline and at +-0.12 IOD, the three columns read closed, and the rig was registered closed
+    (10.7 %). Between them the opening shows (MOUTH_GAP_COLUMNS)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20003], ["decimated_2k/mm_shifted"], reference=reference, units=("mouth-open",))))
+    v = face.vertices + (face.expressions["mouth-open"] - face.vertices)
+    true = face.fp_true + face.fp_expression_offsets["mouth-open"]
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] > 0.8 and _err(r.rig.fp_positions, true) < 0.04
+    monkeypatch.setattr(P, "MOUTH_GAP_COLUMNS", 0)
     r = P.rig(_mesh(v, face.faces), reference)
     assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.08
 
