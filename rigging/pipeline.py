@@ -657,9 +657,11 @@ MOUTH_GAP_MID_ALONE_NEAR_SHARE = 0.5
 #: the bit.
 MOUTH_GAP_COLUMNS = 13
 MOUTH_GAP_RANK = 3
-#: ... read where one of the three columns opens (MOUTH_GAP_MIN_IOD), or on a mesh this coarse
-#: (median edge, IOD; 2k decimations 0.105-0.12, the speed bench's 12k face 0.048): a closed mouth
-#: on a finer mesh costs nothing more.
+#: ... read on a mesh this coarse (median edge, IOD; 2k decimations 0.105-0.12, the speed bench's
+#: 12k face 0.048), and on a finer one only where the three columns read it closed though one of
+#: them opens (MOUTH_GAP_MIN_IOD): a closed mouth there costs nothing more, and one the three read
+#: open reads as it did (the rank read held-out unremeshed open mouths, seeds 20200-20219, a little
+#: more open than the three and a little worse, +0.03 % on average).
 MOUTH_GAP_COARSE_EDGE_IOD = 0.08
 #: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
 #: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median
@@ -708,25 +710,26 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     cols = [column(dx) for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD)]
     gaps = [g for g, _ in cols]
     mid, closed = cols[1]
-    wide = 0.0
-    if MOUTH_GAP_COLUMNS > 3 and (max(gaps) >= MOUTH_GAP_MIN_IOD
-                                  or (edge_iod is not None and edge_iod >= MOUTH_GAP_COARSE_EDGE_IOD)):
+    three = float(np.median(gaps))
+    if MOUTH_GAP_MID_ALONE_IOD and mid >= MOUTH_GAP_MID_ALONE_IOD and closed:
+        # an opening at the midline far wider than a notch (MOUTH_GAP_MID_ALONE_IOD), and as wide as
+        # a mouth's where the columns beside it read less: open next to the midline too
+        # (MOUTH_GAP_MID_ALONE_NEAR_IOD)
+        d = MOUTH_GAP_MID_ALONE_NEAR_IOD
+        if (not d or mid <= three
+                or max(column(-d)[0], column(d)[0]) >= MOUTH_GAP_MID_ALONE_NEAR_SHARE * mid):
+            three = float(mid)
+    coarse = edge_iod is not None and edge_iod >= MOUTH_GAP_COARSE_EDGE_IOD
+    shut = max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * (edge_iod or 0.0))  # _mouth_opening's bar
+    if MOUTH_GAP_COLUMNS > 3 and (coarse or (three < shut and max(gaps) >= MOUTH_GAP_MIN_IOD)):
         # Across the mouth's middle (MOUTH_GAP_COLUMNS, the three among them): the
         # MOUTH_GAP_RANK-th tallest opening that the lower lip closes below.
         n = MOUTH_GAP_COLUMNS
         across = list(cols)
         across += [column(-MOUTH_GAP_SIDE_IOD + 2 * MOUTH_GAP_SIDE_IOD * i / (n - 1))
                    for i in range(1, n - 1) if 2 * i != n - 1]
-        wide = sorted((g if c else 0.0) for g, c in across)[-MOUTH_GAP_RANK]
-    if MOUTH_GAP_MID_ALONE_IOD and mid >= MOUTH_GAP_MID_ALONE_IOD and closed:
-        # an opening at the midline far wider than a notch (MOUTH_GAP_MID_ALONE_IOD), and as wide as
-        # a mouth's where the columns beside it read less: open next to the midline too
-        # (MOUTH_GAP_MID_ALONE_NEAR_IOD)
-        d = MOUTH_GAP_MID_ALONE_NEAR_IOD
-        if (not d or mid <= np.median(gaps)
-                or max(column(-d)[0], column(d)[0]) >= MOUTH_GAP_MID_ALONE_NEAR_SHARE * mid):
-            return float(max(mid, wide))
-    return float(max(np.median(gaps), wide))
+        three = max(three, sorted((g if c else 0.0) for g, c in across)[-MOUTH_GAP_RANK])
+    return three
 
 
 def _mouth_opening(rc: "_RefCache", v: np.ndarray, f: np.ndarray, iod: float) -> float:
