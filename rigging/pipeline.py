@@ -660,8 +660,11 @@ MOUTH_GAP_RANK = 3
 #: ... read on a mesh this coarse (median edge, IOD; 2k decimations 0.105-0.12, the speed bench's
 #: 12k face 0.048), and on a finer one only where the three columns read it closed though one of
 #: them opens (MOUTH_GAP_MIN_IOD): a closed mouth there costs nothing more, and one the three read
-#: open reads as it did (the rank read held-out unremeshed open mouths, seeds 20200-20219, a little
-#: more open than the three and a little worse, +0.03 % on average).
+#: open reads as it did (read on all, the rank read the held-out unremeshed open mouths of seeds
+#: 20200-20219 a little more open than the three, and a little worse: +0.03 % on average). Held
+#: out, against the code before (20200-20219 x decimated, base, face mask, bust, the unit at 0.3,
+#: 0.6 or 1): only decimated ones changed, 6 better and 2 worse, 1.74 / 3.17 / 10.83 -> 1.74 /
+#: 3.11 / 10.83 %, read closed 6 -> 3.
 MOUTH_GAP_COARSE_EDGE_IOD = 0.08
 #: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
 #: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median

@@ -226,6 +226,23 @@ def test_a_coarse_open_mouth_bridged_at_the_midline_is_read_open_between(referen
     assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.08
 
 
+def test_a_babys_small_open_mouth_between_the_three_columns_is_read_open(reference, monkeypatch):
+    """seed20021 at 1 year with its mouth wide open (the unit at full strength): its small opening lies between the
+    columns at +-0.12 IOD, and the midline's run is its receding chin's, open below: the three read
+    it closed (14 %). The columns across the mouth read it open (MOUTH_GAP_COLUMNS)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20021], ["base/mm_moved"], reference=reference, units=("mouth-open",), age=0.0)))
+    v = face.expressions["mouth-open"]
+    true = face.fp_true + face.fp_expression_offsets["mouth-open"]
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] > 0.5 and _err(r.rig.fp_positions, true) < 0.09
+    monkeypatch.setattr(P, "MOUTH_GAP_COLUMNS", 0)
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.12
+
+
 def test_a_notch_in_a_coarse_closed_mouth_is_not_read_as_its_opening(reference, monkeypatch):
     """seed20125 decimated to 2k, its mouth closed: the decimation opened a notch a column wide in
     its lower lip, 0.21 IOD tall at the midline, and the midline's reading alone took it for the
