@@ -647,11 +647,11 @@ MOUTH_GAP_MID_ALONE_NEAR_SHARE = 0.5
 #: between, and a 1-year-old's small mouth may open between them alone (seed20021 at 0.3: 14 %):
 #: the opening is also read on this many columns evenly over the same width, as the
 #: MOUTH_GAP_RANK-th tallest that the lower lip closes below (a closed mouth's notch opens one
-#: column), where that reads more (0: off). On the open mouths of seeds 20000-20029 (x decimated,
-#: base, face mask, bust; the unit at 0.3, 0.6 or 1): adults 1.72 / 3.67 / 10.71 -> 1.72 / 3.57 /
-#: 6.96 % (read closed 8 -> 4, every one decimated; the unremeshed ones' paired mean -0.002 to
-#: +0.018 %), 1-year-olds (20015-20029) 3.05 / 13.99 / 19.79 -> 2.79 / 11.28 / 19.79 % (read closed
-#: 10 -> 4). On closed mouths the rank read at most 0.028 IOD where the bar was 0.036 (240 adult
+#: column), where that reads more (0: off; where it is read: MOUTH_GAP_COARSE_EDGE_IOD). On the
+#: open mouths of seeds 20000-20029 (x decimated, base, face mask, bust; the unit at 0.3, 0.6 or
+#: 1): adults 1.72 / 3.67 / 10.71 -> 1.72 / 3.52 / 6.96 % (16 changed, all decimated; read closed
+#: 8 -> 4), 1-year-olds (20015-20029) 3.05 / 13.99 / 19.79 -> 2.91 / 10.62 / 19.79 % (8 changed, 7
+#: better, none worse; read closed 10 -> 4). On closed mouths the rank read at most 0.028 IOD where the bar was 0.036 (240 adult
 #: targets, seeds 20050-20109 x decimated, re-tessellated, base, face mask) and 0.021 against 0.037
 #: (80 1-year-olds, 20140-20159): the 120 decimated and re-tessellated adults rigged the same to
 #: the bit.
