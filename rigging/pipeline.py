@@ -680,8 +680,8 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     surface) that starts within MOUTH_GAP_START_IOD of it; the median of the three (a coarse
     mesh's notch in the slit opens one column, an open mouth all three), or the midline's alone
     (MOUTH_GAP_MID_ALONE_IOD, MOUTH_GAP_MID_ALONE_NEAR_IOD), or what MOUTH_GAP_COLUMNS read across
-    the mouth where that is more (where one of the three opens, or the mesh's median edge,
-    ``edge_iod``, is MOUTH_GAP_COARSE_EDGE_IOD or longer)."""
+    the mouth where that is more (where the mesh's median edge, ``edge_iod``, is
+    MOUTH_GAP_COARSE_EDGE_IOD or longer, or where the three read it closed though one opens)."""
     from rigging.features import PIXEL_IOD, vertical_profile
 
     top = fp[fp_index("lip_upper_mid"), 1] + 0.03 * iod
@@ -713,26 +713,26 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     cols = [column(dx) for dx in (-MOUTH_GAP_SIDE_IOD, 0.0, MOUTH_GAP_SIDE_IOD)]
     gaps = [g for g, _ in cols]
     mid, closed = cols[1]
-    three = float(np.median(gaps))
+    gap = float(np.median(gaps))
     if MOUTH_GAP_MID_ALONE_IOD and mid >= MOUTH_GAP_MID_ALONE_IOD and closed:
         # an opening at the midline far wider than a notch (MOUTH_GAP_MID_ALONE_IOD), and as wide as
         # a mouth's where the columns beside it read less: open next to the midline too
         # (MOUTH_GAP_MID_ALONE_NEAR_IOD)
         d = MOUTH_GAP_MID_ALONE_NEAR_IOD
-        if (not d or mid <= three
+        if (not d or mid <= gap
                 or max(column(-d)[0], column(d)[0]) >= MOUTH_GAP_MID_ALONE_NEAR_SHARE * mid):
-            three = float(mid)
+            gap = float(mid)
     coarse = edge_iod is not None and edge_iod >= MOUTH_GAP_COARSE_EDGE_IOD
     shut = max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * (edge_iod or 0.0))  # _mouth_opening's bar
-    if MOUTH_GAP_COLUMNS > 3 and (coarse or (three < shut and max(gaps) >= MOUTH_GAP_MIN_IOD)):
+    if MOUTH_GAP_COLUMNS > 3 and (coarse or (gap < shut and max(gaps) >= MOUTH_GAP_MIN_IOD)):
         # Across the mouth's middle (MOUTH_GAP_COLUMNS, the three among them): the
         # MOUTH_GAP_RANK-th tallest opening that the lower lip closes below.
         n = MOUTH_GAP_COLUMNS
         across = list(cols)
         across += [column(-MOUTH_GAP_SIDE_IOD + 2 * MOUTH_GAP_SIDE_IOD * i / (n - 1))
                    for i in range(1, n - 1) if 2 * i != n - 1]
-        three = max(three, sorted((g if c else 0.0) for g, c in across)[-MOUTH_GAP_RANK])
-    return three
+        gap = max(gap, sorted((g if c else 0.0) for g, c in across)[-MOUTH_GAP_RANK])
+    return gap
 
 
 def _mouth_opening(rc: "_RefCache", v: np.ndarray, f: np.ndarray, iod: float) -> float:
