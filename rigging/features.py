@@ -974,8 +974,8 @@ def lock_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: 
 #: of the surface's front-most depth between where it was and where it went (:func:`follow_front_depth`).
 #: Measured against the code before: the bench's 240 adult targets (seeds 12000-12039 x 6 variants)
 #: 163 changed, 31 better and 9 worse by more than 0.02 %, median 1.389 -> 1.382 %, lip bleed 181 ->
-#: 183 (seed12018/decimated, not touching); fresh adults (20050-20089 x 6) 102 + 53 changed, mean
-#: -0.003 and -0.02 %; the bench's 1-year-olds (12000-12019 x 6) 21 better, 26 worse, median 2.006 ->
+#: 183 (seed12018/decimated, not touching); fresh adults (20050-20089 x 6) 102 + 48 changed, mean
+#: -0.003 and -0.030 %; the bench's 1-year-olds (12000-12019 x 6) 21 better, 26 worse, median 2.006 ->
 #: 1.971 %. Weight errors the same to 0.0001.
 DEPTH_FOLLOWS = True
 #: ... where it moved at least this far in x, y.
