@@ -651,7 +651,9 @@ MOUTH_GAP_MID_ALONE_NEAR_SHARE = 0.5
 #: open mouths of seeds 20000-20029 (x decimated, base, face mask, bust; the unit at 0.3, 0.6 or
 #: 1): adults 1.72 / 3.67 / 10.71 -> 1.72 / 3.52 / 6.96 % (16 changed, all decimated; read closed
 #: 8 -> 4), 1-year-olds (20015-20029) 3.05 / 13.99 / 19.79 -> 2.91 / 10.62 / 19.79 % (8 changed, 7
-#: better, none worse; read closed 10 -> 4). On closed mouths the rank read at most 0.028 IOD where the bar was 0.036 (240 adult
+#: better, none worse; read closed 10 -> 4); with MOUTH_GAP_COARSE_MIN_IOD the decimated adults
+#: 2.90 / 5.67 / 10.71 -> 2.56 / 4.25 / 6.96 % (read closed 8 -> 6), held out (20200-20219)
+#: 2.93 / 5.91 / 10.83 -> 2.63 / 5.91 / 10.83 %. On closed mouths the rank read at most 0.028 IOD where the bar was 0.036 (240 adult
 #: targets, seeds 20050-20109 x decimated, re-tessellated, base, face mask) and 0.021 against 0.037
 #: (80 1-year-olds, 20140-20159): the 120 decimated and re-tessellated adults rigged the same to
 #: the bit.
@@ -661,11 +663,13 @@ MOUTH_GAP_RANK = 3
 #: 12k face 0.048), and on a finer one only where the three columns read it closed though one of
 #: them opens (MOUTH_GAP_MIN_IOD): a closed mouth there costs nothing more, and one the three read
 #: open reads as it did (read on all, the rank read the held-out unremeshed open mouths of seeds
-#: 20200-20219 a little more open than the three, and a little worse: +0.03 % on average). Held
-#: out, against the code before (20200-20219 x decimated, base, face mask, bust, the unit at 0.3,
-#: 0.6 or 1): only decimated ones changed, 6 better and 2 worse, 1.74 / 3.17 / 10.83 -> 1.74 /
-#: 3.11 / 10.83 %, read closed 6 -> 3.
+#: 20200-20219 a little more open than the three, and a little worse: +0.03 % on average).
 MOUTH_GAP_COARSE_EDGE_IOD = 0.08
+#: ... and on such a mesh only an opening this tall (IOD; MOUTH_GAP_MID_ALONE_IOD's bar): a closed
+#: mouth decimated to 2k showed its inside through a notch three columns wide and 0.10-0.12 IOD
+#: tall (seed20262: read 0.35 of the unit, FP error 2.45 -> 3.95 %). The weakly open decimated
+#: mouths (the unit at 0.3-0.6, their rank 0.09-0.14) are read by the three columns alone again.
+MOUTH_GAP_COARSE_MIN_IOD = 0.15
 #: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
 #: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median
 #: 1.86 -> 1.65 %, max 7.88 -> 3.10 %: the traced line put the corners 17-21 % IOD off).
@@ -731,7 +735,9 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
         across = list(cols)
         across += [column(-MOUTH_GAP_SIDE_IOD + 2 * MOUTH_GAP_SIDE_IOD * i / (n - 1))
                    for i in range(1, n - 1) if 2 * i != n - 1]
-        gap = max(gap, sorted((g if c else 0.0) for g, c in across)[-MOUTH_GAP_RANK])
+        rank = sorted((g if c else 0.0) for g, c in across)[-MOUTH_GAP_RANK]
+        if not coarse or rank >= MOUTH_GAP_COARSE_MIN_IOD:
+            gap = max(gap, rank)
     return gap
 
 
