@@ -226,6 +226,21 @@ def test_a_coarse_open_mouth_bridged_at_the_midline_is_read_open_between(referen
     assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.08
 
 
+def test_a_wider_notch_in_a_coarse_closed_mouth_is_not_read_as_its_opening(reference, monkeypatch):
+    """seed20262 decimated to 2k, its mouth closed: a notch three columns wide and 0.10-0.12 IOD
+    tall, which the columns across the mouth took for an opening (0.35 of the unit: 2.45 -> 3.95 %).
+    On a coarse mesh they count from 0.15 IOD (MOUTH_GAP_COARSE_MIN_IOD)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20262], ["decimated_2k/mm_shifted"], reference=reference, units=())))
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["mouth_open"] == 0.0
+    monkeypatch.setattr(P, "MOUTH_GAP_COARSE_MIN_IOD", 0.0)
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["mouth_open"] > 0.2
+
+
 def test_a_babys_small_open_mouth_between_the_three_columns_is_read_open(reference, monkeypatch):
     """seed20021 at 1 year with its mouth wide open (the unit at full strength): its small opening lies between the
     columns at +-0.12 IOD, and the midline's run is its receding chin's, open below: the three read
