@@ -653,10 +653,10 @@ MOUTH_GAP_MID_ALONE_NEAR_SHARE = 0.5
 #: 8 -> 4), 1-year-olds (20015-20029) 3.05 / 13.99 / 19.79 -> 2.91 / 10.62 / 19.79 % (8 changed, 7
 #: better, none worse; read closed 10 -> 4); with MOUTH_GAP_COARSE_MIN_IOD the decimated adults
 #: 2.90 / 5.67 / 10.71 -> 2.56 / 4.25 / 6.96 % (read closed 8 -> 6), held out (20200-20219)
-#: 2.93 / 5.91 / 10.83 -> 2.63 / 5.91 / 10.83 %. On closed mouths the rank read at most 0.028 IOD where the bar was 0.036 (240 adult
-#: targets, seeds 20050-20109 x decimated, re-tessellated, base, face mask) and 0.021 against 0.037
-#: (80 1-year-olds, 20140-20159): the 120 decimated and re-tessellated adults rigged the same to
-#: the bit.
+#: 2.93 / 5.91 / 10.83 -> 2.63 / 5.91 / 10.83 %. On closed mouths the rank read at most 0.028 IOD
+#: where the bar was 0.036 (240 adult targets, seeds 20050-20109 x decimated, re-tessellated, base,
+#: face mask) and 0.021 against 0.037 (80 1-year-olds, 20140-20159): the 120 decimated and
+#: re-tessellated adults rigged the same to the bit.
 MOUTH_GAP_COLUMNS = 13
 MOUTH_GAP_RANK = 3
 #: ... read on a mesh this coarse (median edge, IOD; 2k decimations 0.105-0.12, the speed bench's
@@ -727,8 +727,8 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
                 or max(column(-d)[0], column(d)[0]) >= MOUTH_GAP_MID_ALONE_NEAR_SHARE * mid):
             gap = float(mid)
     coarse = edge_iod is not None and edge_iod >= MOUTH_GAP_COARSE_EDGE_IOD
-    shut = max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * (edge_iod or 0.0))  # _mouth_opening's bar
-    if MOUTH_GAP_COLUMNS > 3 and (coarse or (gap < shut and max(gaps) >= MOUTH_GAP_MIN_IOD)):
+    read_closed = gap < _closed_bar(edge_iod or 0.0) and max(gaps) >= MOUTH_GAP_MIN_IOD
+    if MOUTH_GAP_COLUMNS > 3 and (coarse or read_closed):
         # Across the mouth's middle (MOUTH_GAP_COLUMNS, the three among them): the
         # MOUTH_GAP_RANK-th tallest opening that the lower lip closes below.
         n = MOUTH_GAP_COLUMNS
@@ -741,6 +741,12 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     return gap
 
 
+def _closed_bar(edge_iod: float) -> float:
+    """The opening (IOD) under which a mouth reads closed on a mesh of median edge ``edge_iod``
+    (MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES)."""
+    return max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * edge_iod)
+
+
 def _mouth_opening(rc: "_RefCache", v: np.ndarray, f: np.ndarray, iod: float) -> float:
     """The share of the mouth-open unit whose opening (:func:`mouth_gap`) matches the target's
     (in the reference frame), interpolated; 0 for a closed mouth or a reference without the unit."""
@@ -748,7 +754,7 @@ def _mouth_opening(rc: "_RefCache", v: np.ndarray, f: np.ndarray, iod: float) ->
         return 0.0
     edge = median_edge_length(v, f) / iod
     g = mouth_gap(v, f, rc.ref.fp_positions, iod, edge_iod=edge)
-    if g < max(MOUTH_GAP_MIN_IOD, MOUTH_GAP_MIN_EDGES * edge):
+    if g < _closed_bar(edge):
         return 0.0
     return float(np.interp(g, rc.mouth_gaps, MOUTH_OPEN_STRENGTHS))  # the curve built when first needed
 
