@@ -46,6 +46,12 @@ def _mesh(v, f):
     return Mesh(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64))
 
 
+def _opened(face, strength=1.0):
+    """(vertices, true FPs) of ``face`` with MakeHuman's mouth-open unit at ``strength``."""
+    v = face.vertices + strength * (face.expressions["mouth-open"] - face.vertices)
+    return v, face.fp_true + strength * face.fp_expression_offsets["mouth-open"]
+
+
 def test_fixture_faces_fp_error_and_valid_rig(faces, reference):
     from rigging.pipeline import rig
 
@@ -178,8 +184,7 @@ def test_an_open_mouth_is_opened_on_the_reference(faces, reference, strength):
     from rigging.pipeline import rig
 
     face = faces[0]
-    v = face.vertices + strength * (face.expressions["mouth-open"] - face.vertices)
-    true = face.fp_true + strength * face.fp_expression_offsets["mouth-open"]
+    v, true = _opened(face, strength)
     r = rig(_mesh(v, face.faces), reference)
     assert abs(r.report["mouth_open"] - strength) < 0.2
     assert (r.report["mouth_open"] == 0.0) == (strength == 0.0)
@@ -196,8 +201,7 @@ def test_a_coarse_open_mouth_is_read_open_from_its_midline(reference, monkeypatc
     from tools.evalfaces import eval_set
 
     face = next(iter(eval_set([20006], ["decimated_2k/mm_moved"], reference=reference, units=("mouth-open",))))
-    v = face.vertices + (face.expressions["mouth-open"] - face.vertices)
-    true = face.fp_true + face.fp_expression_offsets["mouth-open"]
+    v, true = _opened(face)
     r = P.rig(_mesh(v, face.faces), reference)
     assert r.report["mouth_open"] > 0.8
     assert _err(r.rig.fp_positions, true) < 0.04
@@ -217,8 +221,7 @@ def test_a_coarse_open_mouth_bridged_at_the_midline_is_read_open_between(referen
     from tools.evalfaces import eval_set
 
     face = next(iter(eval_set([20003], ["decimated_2k/mm_shifted"], reference=reference, units=("mouth-open",))))
-    v = face.vertices + (face.expressions["mouth-open"] - face.vertices)
-    true = face.fp_true + face.fp_expression_offsets["mouth-open"]
+    v, true = _opened(face)
     r = P.rig(_mesh(v, face.faces), reference)
     assert r.report["mouth_open"] > 0.8 and _err(r.rig.fp_positions, true) < 0.04
     monkeypatch.setattr(P, "MOUTH_GAP_COLUMNS", 0)
@@ -242,15 +245,14 @@ def test_a_wider_notch_in_a_coarse_closed_mouth_is_not_read_as_its_opening(refer
 
 
 def test_a_babys_small_open_mouth_between_the_three_columns_is_read_open(reference, monkeypatch):
-    """seed20021 at 1 year with its mouth wide open (the unit at full strength): its small opening lies between the
-    columns at +-0.12 IOD, and the midline's run is its receding chin's, open below: the three read
-    it closed (14 %). The columns across the mouth read it open (MOUTH_GAP_COLUMNS)."""
+    """seed20021 at 1 year with its mouth wide open (the unit at full strength): its small opening
+    lies between the columns at +-0.12 IOD, and the midline's run is its receding chin's, open
+    below: the three read it closed (14 %). The columns across the mouth read it open (MOUTH_GAP_COLUMNS)."""
     import rigging.pipeline as P
     from tools.evalfaces import eval_set
 
     face = next(iter(eval_set([20021], ["base/mm_moved"], reference=reference, units=("mouth-open",), age=0.0)))
-    v = face.expressions["mouth-open"]
-    true = face.fp_true + face.fp_expression_offsets["mouth-open"]
+    v, true = _opened(face)
     r = P.rig(_mesh(v, face.faces), reference)
     assert r.report["mouth_open"] > 0.5 and _err(r.rig.fp_positions, true) < 0.09
     monkeypatch.setattr(P, "MOUTH_GAP_COLUMNS", 0)
