@@ -117,6 +117,14 @@ WEAK_BRIDGE_IOD = 0.2
 #: :data:`CONFIDENT_WIDTH_IOD` wide (thin lips pressed together: seed16688/base's lip line, the
 #: upper lip a little in front of the lower, was 0.6-0.77 deep over its middle).
 WEAK_LINE_SHARE = 0.5
+#: A line found and refused as another crease (the nose's base: :data:`LINE_MIN_SHARE`,
+#: :data:`JOINED_MAX_SHIFT_IOD`; the fold below the lower lip: :data:`CHIN_GAP_MIN_IOD`) gives way
+#: to a shallow one (:data:`WEAK_LINE_SHARE`) across the midline at least this many pixels from it,
+#: if there is one that passes the same tests: a 1-year-old's upper lip overhanging the lower hides
+#: the slit's crease in the front view, all but a shallow kink (seed20347 at 1 year: 0.74 of
+#: :data:`CREASE_DEPTH_IOD` at the midline; the fold 0.16 IOD below it, or on the face mask the
+#: nose's base, taken and refused, no line used: the mouth 8-10 % IOD high).
+FOLD_CLEARANCE_PX = 4
 #: The corner's depth: the deepest surface within this many pixels (about 1 mm) of the crease's
 #: end (the true corner lies in the commissure, behind the surface seen from the front) ...
 CORNER_WINDOW_PX = 3
@@ -285,8 +293,22 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
         return _pick_crease(lines, info)
     # No crease or step at full depth crosses the midline: a shallow one as wide as a mouth is the
     # lip line (WEAK_LINE_SHARE).
+    return weak_lip_line(img, iod, mid_xy, info=info, strength=s)
+
+
+def weak_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dict | None = None,
+                  strength: np.ndarray | None = None, not_row: float | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The shallow lip line (:data:`WEAK_LINE_SHARE`) crossing the midline, at least
+    :data:`CONFIDENT_WIDTH_IOD` wide, as :func:`trace_lip_line` returns it; with ``not_row``, none
+    crossing the midline column within :data:`FOLD_CLEARANCE_PX` of that row."""
+    s = crease_strength(img, iod) if strength is None else strength
+    jm = int(round(img.col(mid_xy[0])))
+    if not 0 <= jm < s.shape[1]:
+        return None
     weak = [c for c in _column_creases(img, s / WEAK_LINE_SHARE, iod, mid_xy, jm)
-            if _not_a_drop(c) and c[0] * PIXEL_IOD >= CONFIDENT_WIDTH_IOD]
+            if _not_a_drop(c) and c[0] * PIXEL_IOD >= CONFIDENT_WIDTH_IOD
+            and (not_row is None or abs(c[4] - not_row) > FOLD_CLEARANCE_PX)]
     if not weak:
         return None
     if info is not None:
@@ -626,22 +648,39 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
     img, mid, line = _mouth_view(vertices, faces, fp, iod, info=trace)
     if line is None:
         return fp, found
-    cols, rows, ends = line
     span = abs(fp[fp_index("mouth_corner_l"), 0] - fp[fp_index("mouth_corner_r"), 0])
-    if (ends[1] - ends[0]) * img.pixel < LINE_MIN_SHARE * span:
-        return fp, found  # a shorter crease (the nose's base), not the lip line
-    width = (ends[1] - ends[0]) * PIXEL_IOD
     jm = int(round(img.col(mid[0])))
-    shift = None
-    if width >= CONFIDENT_WIDTH_IOD and cols[0] <= jm <= cols[-1]:
+    offset = LINE_OFFSET_IOD if line_offset is None else line_offset
+    chin_y = fp[fp_index("chin"), 1]
+
+    def judged(line: tuple, joined: bool) -> tuple[bool, float | None]:
+        """(whether ``line`` may be the lip line, the whole mouth's shift onto it or None)."""
+        cols, rows, ends = line
+        if (ends[1] - ends[0]) * img.pixel < LINE_MIN_SHARE * span:
+            return False, None  # a shorter crease (the nose's base), not the lip line
+        if (ends[1] - ends[0]) * PIXEL_IOD < CONFIDENT_WIDTH_IOD or not cols[0] <= jm <= cols[-1]:
+            return True, None
         line_y = img.xy(rows[jm - cols[0]], jm)[1]
-        offset = LINE_OFFSET_IOD if line_offset is None else line_offset
         shift = line_y - (mid[1] + offset * iod)
-        if trace.get("joined") and abs(shift) > JOINED_MAX_SHIFT_IOD * iod:
-            return fp, found  # halves of another crease (the nose's base), not the lip line
-        chin_y = fp[fp_index("chin"), 1]
+        if joined and abs(shift) > JOINED_MAX_SHIFT_IOD * iod:
+            return False, None  # halves of another crease (the nose's base), not the lip line
         if CHIN_GAP_MIN_IOD and chin_y < mid[1] and line_y - chin_y < CHIN_GAP_MIN_IOD * iod:
-            return fp, found  # the fold below the lower lip, over the chin (CHIN_GAP_MIN_IOD)
+            return False, None  # the fold below the lower lip, over the chin (CHIN_GAP_MIN_IOD)
+        return True, shift
+
+    ok, shift = judged(line, bool(trace.get("joined")))
+    if not ok:
+        # The line found is another crease: a shallow one across the midline may be the lip line
+        # (FOLD_CLEARANCE_PX).
+        cols, rows, _ = line
+        row = rows[jm - cols[0]] if cols[0] <= jm <= cols[-1] else None
+        line = weak_lip_line(img, iod, mid[:2], info=trace, not_row=row) if FOLD_CLEARANCE_PX else None
+        if line is None:
+            return fp, found
+        ok, shift = judged(line, False)
+        if not ok:
+            return fp, found
+    cols, rows, ends = line
     if info is not None:
         xy = np.array([img.xy(r, c) for r, c in zip(rows, cols)])
         # the ends at their sub-pixel columns, on the end rows

@@ -524,6 +524,34 @@ def test_the_fold_under_a_babys_lower_lip_is_not_taken_for_its_lip_line(referenc
     assert _err(r.rig.fp_positions, face.fp_true) > 0.07
 
 
+def test_a_shallow_lip_line_stands_in_for_a_refused_fold(reference, monkeypatch):
+    """seed20347 at 1 year: its upper lip overhangs the lower, and the front view shows the slit only
+    as a shallow kink. The fold under the lower lip was taken for the lip line and refused, and no
+    line was used: the mouth's FPs 8-11 % IOD high, 112 lip-bleed vertices. The shallow line across
+    the midline stands in for a refused one now (rigging.features.FOLD_CLEARANCE_PX)."""
+    import rigging.features as F
+    from bench.rig_bench import lip_bleed
+    from rigging.pipeline import rig
+    from rigging.rig import fp_index
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20347], ["base/m"], reference=reference, units=(), age=0.0)))
+    mouth = [fp_index(n) for n in F.MOUTH_FPS]
+
+    def mouth_err():
+        r = rig(_mesh(face.vertices, face.faces), reference)
+        e = np.linalg.norm(r.rig.fp_positions[mouth] - face.fp_true[mouth], axis=1) / face.iod_true
+        return e.max(), lip_bleed(r.rig.dense_weights(), face.weights_true)
+
+    err, bleed = mouth_err()
+    assert err < 0.05
+    assert bleed < 10
+    monkeypatch.setattr(F, "FOLD_CLEARANCE_PX", 0)
+    err, bleed = mouth_err()
+    assert err > 0.08
+    assert bleed > 50
+
+
 def test_a_lower_lip_moved_onto_its_lip_line_stays_on_the_front_of_the_lips(reference, monkeypatch):
     """seed20087: the registration put its mouth 0.08 IOD low and 0.05 behind; the lip line moved it
     up with its depth kept, and snapped from there its lower lip's FPs lay on the mouth's inner wall,
