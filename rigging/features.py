@@ -121,9 +121,13 @@ WEAK_LINE_SHARE = 0.5
 #: :data:`JOINED_MAX_SHIFT_IOD`; the fold below the lower lip: :data:`CHIN_GAP_MIN_IOD`) gives way
 #: to a shallow one (:data:`WEAK_LINE_SHARE`) across the midline at least this many pixels from it,
 #: if there is one that passes the same tests: a 1-year-old's upper lip overhanging the lower hides
-#: the slit's crease in the front view, all but a shallow kink (seed20347 at 1 year: 0.74 of
+#: the slit's crease in the front view, all but a shallow kink (seed20347 at 1 year: 0.67 of
 #: :data:`CREASE_DEPTH_IOD` at the midline; the fold 0.16 IOD below it, or on the face mask the
-#: nose's base, taken and refused, no line used: the mouth 8-10 % IOD high).
+#: nose's base, taken and refused, no line used: the mouth 8-10 % IOD high). Measured on fresh
+#: 1-year-olds (seeds 20340-20359 x the bench's 6 variants): 12 changed, 11 better, FP p90 4.11 ->
+#: 3.95 %, lip bleed 559 -> 113, weight error 0.0653 -> 0.0626; the bench's 1-year-olds (12000-12019
+#: x 6): 9 changed (4 better, 5 worse by 0.1 %), median the same, lip bleed 148 -> 147; the bench's
+#: 240 adult targets and 132 adult ones of 11 mesh kinds (20260-20271) the same FPs.
 FOLD_CLEARANCE_PX = 4
 #: The corner's depth: the deepest surface within this many pixels (about 1 mm) of the crease's
 #: end (the true corner lies in the commissure, behind the surface seen from the front) ...
