@@ -302,13 +302,18 @@ def test_a_lip_fp_by_the_other_lip_does_not_start_its_geodesics_there_without_a_
     front view shows no lip crease (no lip line), and the transferred lower-lip FP lies nearest a
     vertex of the upper lip's underside. Its geodesics started there put 21 upper-lip vertices on
     the lower lip; seeded on the nearest front-facing vertex (rigging.weights.LIP_SEED_WITHOUT_LINE)
-    none bleed."""
+    none bleed. (Its shallow lip line, which rigging.features.FOLD_CLEARANCE_PX now finds, is left
+    unused here, as a face without one.)"""
+    import rigging.features as F
     import rigging.pipeline as P
     import rigging.weights as W
     from bench.rig_bench import lip_bleed
     from tools.evalfaces import make_face
 
     face = make_face(12000, reference, units=(), age=0.0)
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
+    monkeypatch.setattr(F, "FOLD_CLEARANCE_PX", 0)
     r = P.rig(_mesh(face.vertices, face.faces), reference)
     assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
     monkeypatch.setattr(W, "LIP_SEED_WITHOUT_LINE", False)
