@@ -670,6 +670,25 @@ MOUTH_GAP_COARSE_EDGE_IOD = 0.08
 #: tall (seed20262: read 0.35 of the unit, FP error 2.45 -> 3.95 %). The weakly open decimated
 #: mouths (the unit at 0.3-0.6, their rank 0.09-0.14) are read by the three columns alone again.
 MOUTH_GAP_COARSE_MIN_IOD = 0.15
+#: ... nor where the columns open that tall (MOUTH_GAP_COARSE_MIN_IOD) are one run of at most this
+#: many, side by side (0: off), unless the rank is MOUTH_GAP_NOTCH_TALL_IOD or more: a notch in a
+#: decimated closed mouth. seed20407's 90-year-old face decimated to 2k showed its inside at three
+#: columns left of the midline, 0.16-0.18 IOD tall, and rigged as 0.48 of the unit (FP error 6.28 %,
+#: its lower lip 25 % IOD low). The bridged open mouths the rank is read for open at columns apart
+#: (seed20003: 0.40 at two, 0.34 at a third 0.14 IOD away) or wider.
+MOUTH_GAP_NOTCH_COLUMNS = 3
+#: ... and a column whose opening runs on to the profile's end (0.9 IOD) without the lower lip
+#: closing it counts as well when it is this tall (IOD; 0: never); where the midline's does, the
+#: rank is read on any mesh. A 1-year-old's mouth wide open (the unit at full strength) drops its
+#: lower lip out of the profile's reach: decimated, its three columns bridged, seeds 20015, 20021
+#: and 20024 read closed (22.9, 14.7, 19.5 %), and unremeshed, the three read 0.1-0.2 of a 0.7 IOD
+#: opening (seeds 20018, 20027: 8.6-11 %). On the open mouths of seeds 20015-20029 at 1 year (the
+#: unit at 0.3, 0.6 or 1): decimated 3.70 / 17.59 / 22.93 -> 3.17 / 6.55 / 9.87 %, unremeshed and
+#: re-tessellated (45 + 15) 3.09 / 11.15 / 20.45 -> 2.90 / 4.85 / 8.37 % (seed20015's decimated
+#: one 22.9 -> 6.6 %, 3.9 before the 1-year-old template's own opening curve was read so too); the
+#: adults' open mouths (20200-20219 x decimated, base, face mask, re-tessellated) the same to 0.15 %.
+MOUTH_GAP_OPEN_END_IOD = 0.5
+MOUTH_GAP_NOTCH_TALL_IOD = 0.25
 #: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
 #: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median
 #: 1.86 -> 1.65 %, max 7.88 -> 3.10 %: the traced line put the corners 17-21 % IOD off).
@@ -685,7 +704,9 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     mesh's notch in the slit opens one column, an open mouth all three), or the midline's alone
     (MOUTH_GAP_MID_ALONE_IOD, MOUTH_GAP_MID_ALONE_NEAR_IOD), or what MOUTH_GAP_COLUMNS read across
     the mouth where that is more (where the mesh's median edge, ``edge_iod``, is
-    MOUTH_GAP_COARSE_EDGE_IOD or longer, or where the three read it closed though one opens)."""
+    MOUTH_GAP_COARSE_EDGE_IOD or longer, or where the three read it closed though one opens, or
+    where the midline's run reaches the profile's end: MOUTH_GAP_OPEN_END_IOD), a notch aside
+    (MOUTH_GAP_NOTCH_COLUMNS)."""
     from rigging.features import PIXEL_IOD, vertical_profile
 
     top = fp[fp_index("lip_upper_mid"), 1] + 0.03 * iod
@@ -728,14 +749,22 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
             gap = float(mid)
     coarse = edge_iod is not None and edge_iod >= MOUTH_GAP_COARSE_EDGE_IOD
     read_closed = gap < _closed_bar(edge_iod or 0.0) and max(gaps) >= MOUTH_GAP_MIN_IOD
-    if MOUTH_GAP_COLUMNS > 3 and (coarse or read_closed):
+    open_end = bool(MOUTH_GAP_OPEN_END_IOD) and not closed and mid >= MOUTH_GAP_OPEN_END_IOD
+    if MOUTH_GAP_COLUMNS > 3 and (coarse or read_closed or open_end):
         # Across the mouth's middle (MOUTH_GAP_COLUMNS, the three among them): the
-        # MOUTH_GAP_RANK-th tallest opening that the lower lip closes below.
+        # MOUTH_GAP_RANK-th tallest opening that the lower lip closes below (or that runs on out of
+        # its reach, MOUTH_GAP_OPEN_END_IOD).
         n = MOUTH_GAP_COLUMNS
-        across = list(cols)
-        across += [column(-MOUTH_GAP_SIDE_IOD + 2 * MOUTH_GAP_SIDE_IOD * i / (n - 1))
-                   for i in range(1, n - 1) if 2 * i != n - 1]
-        rank = sorted((g if c else 0.0) for g, c in across)[-MOUTH_GAP_RANK]
+        across = [cols[0] if i == 0 else cols[1] if 2 * i == n - 1 else cols[2] if i == n - 1
+                  else column(-MOUTH_GAP_SIDE_IOD + 2 * MOUTH_GAP_SIDE_IOD * i / (n - 1)) for i in range(n)]
+        reads = np.array([g if c or (MOUTH_GAP_OPEN_END_IOD and g >= MOUTH_GAP_OPEN_END_IOD) else 0.0
+                          for g, c in across])
+        rank = float(np.sort(reads)[-MOUTH_GAP_RANK])
+        if coarse and MOUTH_GAP_NOTCH_COLUMNS and rank < MOUTH_GAP_NOTCH_TALL_IOD:
+            # a notch: the columns open that tall are one run of at most MOUTH_GAP_NOTCH_COLUMNS
+            at = np.flatnonzero(reads >= min(rank, MOUTH_GAP_COARSE_MIN_IOD))
+            if len(at) and at[-1] - at[0] + 1 == len(at) <= MOUTH_GAP_NOTCH_COLUMNS:
+                rank = 0.0
         if not coarse or rank >= MOUTH_GAP_COARSE_MIN_IOD:
             gap = max(gap, rank)
     return gap

@@ -260,6 +260,41 @@ def test_a_babys_small_open_mouth_between_the_three_columns_is_read_open(referen
     assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.12
 
 
+def test_a_babys_wide_open_mouth_decimated_reads_open_where_its_lower_lip_is_out_of_reach(reference, monkeypatch):
+    """seed20015 at 1 year, its mouth wide open (the unit at full strength), decimated to 2k: the
+    decimation bridged the three columns, and the columns across the mouth that see the opening
+    run 0.8 IOD to the profile's end without meeting the lower lip, so none counted: read closed,
+    22.9 %. Such a run counts now (MOUTH_GAP_OPEN_END_IOD)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20015], ["decimated_2k/mm_shifted"], reference=reference, units=("mouth-open",),
+                              age=0.0)))
+    v, true = _opened(face)
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] > 0.9 and _err(r.rig.fp_positions, true) < 0.09
+    monkeypatch.setattr(P, "MOUTH_GAP_OPEN_END_IOD", 0.0)
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.15
+
+
+def test_a_babys_wide_open_mouth_whose_midline_runs_out_of_reach_is_read_across_it(reference, monkeypatch):
+    """seed20027 at 1 year, its mouth wide open (the unit at full strength), unremeshed: the midline's
+    opening runs 0.74 IOD to the profile's end, and the median of the three columns read the 0.12
+    IOD of a side column (0.43 of the unit: 10.5 %). Where the midline's run reaches the end, the
+    columns across the mouth are read on any mesh (MOUTH_GAP_OPEN_END_IOD)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20027], ["base/mm_moved"], reference=reference, units=("mouth-open",), age=0.0)))
+    v, true = _opened(face)
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] > 0.9 and _err(r.rig.fp_positions, true) < 0.06
+    monkeypatch.setattr(P, "MOUTH_GAP_OPEN_END_IOD", 0.0)
+    r = P.rig(_mesh(v, face.faces), reference)
+    assert r.report["mouth_open"] < 0.6 and _err(r.rig.fp_positions, true) > 0.09
+
+
 def test_a_notch_in_a_coarse_closed_mouth_is_not_read_as_its_opening(reference, monkeypatch):
     """seed20125 decimated to 2k, its mouth closed: the decimation opened a notch a column wide in
     its lower lip, 0.21 IOD tall at the midline, and the midline's reading alone took it for the
@@ -274,6 +309,22 @@ def test_a_notch_in_a_coarse_closed_mouth_is_not_read_as_its_opening(reference, 
     monkeypatch.setattr(P, "MOUTH_GAP_MID_ALONE_NEAR_IOD", 0.0)
     r = P.rig(_mesh(face.vertices, face.faces), reference)
     assert r.report["mouth_open"] > 0.4 and _err(r.rig.fp_positions, face.fp_true) > 0.04
+
+
+def test_a_notch_three_columns_wide_in_a_coarse_closed_mouth_is_not_its_opening(reference, monkeypatch):
+    """seed20407 at 90 years decimated to 2k, its mouth closed: the decimation opened a notch three
+    columns wide (0.04 IOD) left of the midline, 0.16-0.18 IOD tall, and the rank read across the
+    mouth took it for an opening (0.48 of the unit: 6.28 %, the lower lip 25 % IOD low). One run
+    of three columns that short is a notch (MOUTH_GAP_NOTCH_COLUMNS)."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20407], ["decimated_2k/mm_shifted"], reference=reference, units=(), age=1.0)))
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, face.fp_true) < 0.025
+    monkeypatch.setattr(P, "MOUTH_GAP_NOTCH_COLUMNS", 0)
+    r = P.rig(_mesh(face.vertices, face.faces), reference)
+    assert r.report["mouth_open"] > 0.3 and _err(r.rig.fp_positions, face.fp_true) > 0.05
 
 
 def test_a_babys_face_is_registered_against_a_template_of_its_age(reference, monkeypatch):
