@@ -124,11 +124,29 @@ WEAK_LINE_SHARE = 0.5
 #: the slit's crease in the front view, all but a shallow kink (seed20347 at 1 year: 0.67 of
 #: :data:`CREASE_DEPTH_IOD` at the midline; the fold 0.16 IOD below it, or on the face mask the
 #: nose's base, taken and refused, no line used: the mouth 8-10 % IOD high). Measured on fresh
-#: 1-year-olds (seeds 20340-20359 x the bench's 6 variants): 12 changed, 11 better, FP p90 4.11 ->
+#: 1-year-olds (seeds 20340-20359 x the bench's 6 variants): 10 changed, all better, FP p90 4.11 ->
 #: 3.95 %, lip bleed 559 -> 113, weight error 0.0653 -> 0.0626; the bench's 1-year-olds (12000-12019
 #: x 6): 9 changed (4 better, 5 worse by 0.1 %), median the same, lip bleed 148 -> 147; the bench's
-#: 240 adult targets and 132 adult ones of 11 mesh kinds (20260-20271) the same FPs.
+#: 240 adult targets and 132 adult ones of 11 mesh kinds (20260-20271) the same FPs. Held out,
+#: with FOLD_FAR_IOD and FOLD_TRIES: 1-year-olds 20540-20559 x 6, 13 changed (5 better by up to
+#: 0.51 %, 8 worse by up to 0.14 %), median 2.60 -> 2.57 %, deformation ratio 1.108 -> 1.098, lip
+#: bleed 141 -> 142; 6-year-olds 20560-20579 x 6 the same.
 FOLD_CLEARANCE_PX = 4
+#: ... where the line refused lies farther than this (IOD) above or below the warped mouth's lip
+#: line (a refused line at the warped mouth may be the lip line itself, as seed20520's at 1 year,
+#: 0.004 IOD from it, refused as too short for its mouth: the shallow line 0.13 IOD below it is the
+#: fold, 1.0 -> 4.6 % and lip bleed 0 -> 73 with it; seed20504's 6-year-old face decimated, 4.2 ->
+#: 11.1 %), and only a shallow one nearer the warped mouth than the line refused (FOLD_NEARER_ONLY).
+FOLD_FAR_IOD = 0.15
+FOLD_NEARER_ONLY = True
+#: ... trying at most this many shallow lines in turn (a crease before a step, as
+#: :func:`trace_lip_line` prefers; 1: the first alone): seed20524 at 1 year, its nose's base
+#: refused, the fold under its lower lip a crease and its slit a step 0.6 IOD wide: lip bleed 51,
+#: 81 and 82 -> 0 on its face crop, mixed winding and scan holes, weight error 0.077-0.091 ->
+#: 0.057-0.073, deformation ratio 1.24 -> 1.19, but FP error 3.2-3.5 -> 3.6-4.0 % (its lips'
+#: midline FPs 5 % IOD high -> 3 % low, its corners, at the step's ends, 1 -> 10 % low). No other
+#: change on 432 targets of 1- and 6-year-olds (seeds 12000-12019, 20340-20359, 20500-20531).
+FOLD_TRIES = 3
 #: The corner's depth: the deepest surface within this many pixels (about 1 mm) of the crease's
 #: end (the true corner lies in the commissure, behind the surface seen from the front) ...
 CORNER_WINDOW_PX = 3
@@ -301,18 +319,18 @@ def trace_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dic
 
 
 def weak_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dict | None = None,
-                  strength: np.ndarray | None = None, not_row: float | None = None
+                  strength: np.ndarray | None = None, not_rows: list | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """The shallow lip line (:data:`WEAK_LINE_SHARE`) crossing the midline, at least
-    :data:`CONFIDENT_WIDTH_IOD` wide, as :func:`trace_lip_line` returns it; with ``not_row``, none
-    crossing the midline column within :data:`FOLD_CLEARANCE_PX` of that row."""
+    :data:`CONFIDENT_WIDTH_IOD` wide, as :func:`trace_lip_line` returns it; with ``not_rows``, none
+    crossing the midline column within :data:`FOLD_CLEARANCE_PX` of those rows."""
     s = crease_strength(img, iod) if strength is None else strength
     jm = int(round(img.col(mid_xy[0])))
     if not 0 <= jm < s.shape[1]:
         return None
     weak = [c for c in _column_creases(img, s / WEAK_LINE_SHARE, iod, mid_xy, jm)
             if _not_a_drop(c) and c[0] * PIXEL_IOD >= CONFIDENT_WIDTH_IOD
-            and (not_row is None or abs(c[4] - not_row) > FOLD_CLEARANCE_PX)]
+            and not any(abs(c[4] - r) <= FOLD_CLEARANCE_PX for r in (not_rows or ()))]
     if not weak:
         return None
     if info is not None:
@@ -674,16 +692,24 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
 
     ok, shift = judged(line, bool(trace.get("joined")))
     if not ok:
-        # The line found is another crease: a shallow one across the midline may be the lip line
-        # (FOLD_CLEARANCE_PX).
+        # The line found is another crease: where it lies far from the warped mouth, a shallow one
+        # across the midline nearer it may be the lip line (FOLD_CLEARANCE_PX, FOLD_FAR_IOD).
         cols, rows, _ = line
-        row = rows[jm - cols[0]] if cols[0] <= jm <= cols[-1] else None
-        line = weak_lip_line(img, iod, mid[:2], info=trace, not_row=row) if FOLD_CLEARANCE_PX else None
-        if line is None:
+        if not FOLD_CLEARANCE_PX or not cols[0] <= jm <= cols[-1]:
             return fp, found
-        ok, shift = judged(line, False)
-        if not ok:
+        row = rows[jm - cols[0]]
+        refused = img.xy(row, jm)[1] - (mid[1] + offset * iod)
+        if abs(refused) <= FOLD_FAR_IOD * iod:
             return fp, found
+        tried = [row]
+        while True:  # each shallow line in turn (the fold below one may be a crease, the slit a step)
+            line = weak_lip_line(img, iod, mid[:2], info=trace, not_rows=tried)
+            if line is None or len(tried) > max(FOLD_TRIES, 1):
+                return fp, found
+            ok, shift = judged(line, False)
+            if ok and shift is not None and not (FOLD_NEARER_ONLY and abs(shift) >= abs(refused)):
+                break
+            tried.append(line[1][jm - line[0][0]] if line[0][0] <= jm <= line[0][-1] else np.nan)
     cols, rows, ends = line
     if info is not None:
         xy = np.array([img.xy(r, c) for r, c in zip(rows, cols)])

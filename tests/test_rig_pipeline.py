@@ -608,6 +608,47 @@ def test_a_shallow_lip_line_stands_in_for_a_refused_fold(reference, monkeypatch)
     assert bleed > 50
 
 
+def test_a_refused_line_at_the_warped_mouth_gives_way_to_no_shallow_one(reference, monkeypatch):
+    """seed20520 at 1 year: its lip line, right where the registration put the mouth, is refused as
+    too short for the mouth (rigging.features.LINE_MIN_SHARE); the shallow line 0.13 IOD below it
+    is the fold under its lower lip, and taking it moved the mouth down (4.6 %, lip bleed 73).
+    Only a line refused far from the warped mouth gives way, to a line nearer it (FOLD_FAR_IOD,
+    FOLD_NEARER_ONLY)."""
+    import rigging.features as F
+    from bench.rig_bench import lip_bleed
+    from rigging.pipeline import rig
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20520], ["base/m"], reference=reference, units=(), age=0.0)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.02
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
+    monkeypatch.setattr(F, "FOLD_FAR_IOD", 0.0)
+    monkeypatch.setattr(F, "FOLD_NEARER_ONLY", False)
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert _err(r.rig.fp_positions, face.fp_true) > 0.035
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) > 30
+
+
+def test_a_refused_nose_base_gives_way_to_the_slit_past_a_fold_that_fails_its_tests(reference, monkeypatch):
+    """seed20524 at 1 year, its face cropped: the line found is its nose's base, refused; the first
+    shallow line across the midline is the fold under its lower lip, a crease, refused too, and
+    with no lip line its lower lip's geodesics took 51 upper-lip vertices. The shallow lines are
+    tried in turn (rigging.features.FOLD_TRIES): the next one, its slit, a step, passes."""
+    import rigging.features as F
+    from bench.rig_bench import lip_bleed
+    from rigging.pipeline import rig
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20524], ["face_crop/mm_moved"], reference=reference, units=(), age=0.0)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.05
+    monkeypatch.setattr(F, "FOLD_TRIES", 1)
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) > 30
+
+
 def test_a_lower_lip_moved_onto_its_lip_line_stays_on_the_front_of_the_lips(reference, monkeypatch):
     """seed20087: the registration put its mouth 0.08 IOD low and 0.05 behind; the lip line moved it
     up with its depth kept, and snapped from there its lower lip's FPs lay on the mouth's inner wall,
