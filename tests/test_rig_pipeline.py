@@ -52,6 +52,22 @@ def _opened(face, strength=1.0):
     return v, face.fp_true + strength * face.fp_expression_offsets["mouth-open"]
 
 
+def _open_mouth_rig(reference, seed, variant, age=None):
+    """() -> (report's ``mouth_open``, FP error): the rig of seed's ``variant`` (at ``age``) with
+    its mouth-open unit at full strength, as rigging.pipeline's constants stand at the call."""
+    import rigging.pipeline as P
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([seed], [variant], reference=reference, units=("mouth-open",), age=age)))
+    v, true = _opened(face)
+
+    def run():
+        r = P.rig(_mesh(v, face.faces), reference)
+        return r.report["mouth_open"], _err(r.rig.fp_positions, true)
+
+    return run
+
+
 def test_fixture_faces_fp_error_and_valid_rig(faces, reference):
     from rigging.pipeline import rig
 
@@ -198,19 +214,15 @@ def test_a_coarse_open_mouth_is_read_open_from_its_midline(reference, monkeypatc
     opening, the median of the three columns read it closed, and the rig was registered closed
     (11.9 %). A midline opening far taller than a notch is read alone (MOUTH_GAP_MID_ALONE_IOD)."""
     import rigging.pipeline as P
-    from tools.evalfaces import eval_set
 
-    face = next(iter(eval_set([20006], ["decimated_2k/mm_moved"], reference=reference, units=("mouth-open",))))
-    v, true = _opened(face)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] > 0.8
-    assert _err(r.rig.fp_positions, true) < 0.04
+    run = _open_mouth_rig(reference, 20006, "decimated_2k/mm_moved")
+    opening, err = run()
+    assert opening > 0.8 and err < 0.04
     monkeypatch.setattr(P, "MOUTH_GAP_COLUMNS", 0)  # (which reads it open too)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] > 0.8
+    assert run()[0] > 0.8
     monkeypatch.setattr(P, "MOUTH_GAP_MID_ALONE_IOD", 0.0)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.08
+    opening, err = run()
+    assert opening == 0.0 and err > 0.08
 
 
 def test_a_coarse_open_mouth_bridged_at_the_midline_is_read_open_between(reference, monkeypatch):
@@ -218,15 +230,13 @@ def test_a_coarse_open_mouth_bridged_at_the_midline_is_read_open_between(referen
     midline and at +-0.12 IOD, the three columns read closed, and the rig was registered closed
     (10.7 %). Between them the opening shows (MOUTH_GAP_COLUMNS)."""
     import rigging.pipeline as P
-    from tools.evalfaces import eval_set
 
-    face = next(iter(eval_set([20003], ["decimated_2k/mm_shifted"], reference=reference, units=("mouth-open",))))
-    v, true = _opened(face)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] > 0.8 and _err(r.rig.fp_positions, true) < 0.04
+    run = _open_mouth_rig(reference, 20003, "decimated_2k/mm_shifted")
+    opening, err = run()
+    assert opening > 0.8 and err < 0.04
     monkeypatch.setattr(P, "MOUTH_GAP_COLUMNS", 0)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.08
+    opening, err = run()
+    assert opening == 0.0 and err > 0.08
 
 
 def test_a_wider_notch_in_a_coarse_closed_mouth_is_not_read_as_its_opening(reference, monkeypatch):
@@ -249,15 +259,13 @@ def test_a_babys_small_open_mouth_between_the_three_columns_is_read_open(referen
     lies between the columns at +-0.12 IOD, and the midline's run is its receding chin's, open
     below: the three read it closed (14 %). The columns across the mouth read it open (MOUTH_GAP_COLUMNS)."""
     import rigging.pipeline as P
-    from tools.evalfaces import eval_set
 
-    face = next(iter(eval_set([20021], ["base/mm_moved"], reference=reference, units=("mouth-open",), age=0.0)))
-    v, true = _opened(face)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] > 0.5 and _err(r.rig.fp_positions, true) < 0.09
+    run = _open_mouth_rig(reference, 20021, "base/mm_moved", age=0.0)
+    opening, err = run()
+    assert opening > 0.5 and err < 0.09
     monkeypatch.setattr(P, "MOUTH_GAP_COLUMNS", 0)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.12
+    opening, err = run()
+    assert opening == 0.0 and err > 0.12
 
 
 def test_a_babys_wide_open_mouth_decimated_reads_open_where_its_lower_lip_is_out_of_reach(reference, monkeypatch):
@@ -266,16 +274,13 @@ def test_a_babys_wide_open_mouth_decimated_reads_open_where_its_lower_lip_is_out
     run 0.8 IOD to the profile's end without meeting the lower lip, so none counted: read closed,
     22.9 %. Such a run counts now (MOUTH_GAP_OPEN_END_IOD)."""
     import rigging.pipeline as P
-    from tools.evalfaces import eval_set
 
-    face = next(iter(eval_set([20015], ["decimated_2k/mm_shifted"], reference=reference, units=("mouth-open",),
-                              age=0.0)))
-    v, true = _opened(face)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] > 0.9 and _err(r.rig.fp_positions, true) < 0.09
+    run = _open_mouth_rig(reference, 20015, "decimated_2k/mm_shifted", age=0.0)
+    opening, err = run()
+    assert opening > 0.9 and err < 0.09
     monkeypatch.setattr(P, "MOUTH_GAP_OPEN_END_IOD", 0.0)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] == 0.0 and _err(r.rig.fp_positions, true) > 0.15
+    opening, err = run()
+    assert opening == 0.0 and err > 0.15
 
 
 def test_a_babys_wide_open_mouth_whose_midline_runs_out_of_reach_is_read_across_it(reference, monkeypatch):
@@ -284,15 +289,13 @@ def test_a_babys_wide_open_mouth_whose_midline_runs_out_of_reach_is_read_across_
     IOD of a side column (0.43 of the unit: 10.5 %). Where the midline's run reaches the end, the
     columns across the mouth are read on any mesh (MOUTH_GAP_OPEN_END_IOD)."""
     import rigging.pipeline as P
-    from tools.evalfaces import eval_set
 
-    face = next(iter(eval_set([20027], ["base/mm_moved"], reference=reference, units=("mouth-open",), age=0.0)))
-    v, true = _opened(face)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] > 0.9 and _err(r.rig.fp_positions, true) < 0.06
+    run = _open_mouth_rig(reference, 20027, "base/mm_moved", age=0.0)
+    opening, err = run()
+    assert opening > 0.9 and err < 0.06
     monkeypatch.setattr(P, "MOUTH_GAP_OPEN_END_IOD", 0.0)
-    r = P.rig(_mesh(v, face.faces), reference)
-    assert r.report["mouth_open"] < 0.6 and _err(r.rig.fp_positions, true) > 0.09
+    opening, err = run()
+    assert opening < 0.6 and err > 0.09
 
 
 def test_a_notch_in_a_coarse_closed_mouth_is_not_read_as_its_opening(reference, monkeypatch):
