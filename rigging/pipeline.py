@@ -1229,7 +1229,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
               weights=weights, fp_triangles=fp_tri, fp_barycentric=fp_bary,
               extras={"method": method, "generator": "easyrig rig"})
 
-    conf, conf_parts = _confidence(fp_snap, n_land, resid, finfo, iod, paper)
+    conf, conf_parts = _confidence(fp_snap, n_land, resid, finfo, iod, paper,
+                                   line_shift=feature_info.get("line_shift_iod"))
     if conf < LOW_CONFIDENCE:
         warnings.append(f"low confidence {conf:.2f} ({', '.join(f'{k} {v:.2f}' for k, v in conf_parts.items())}); "
                         "check the feature points")
@@ -1264,6 +1265,8 @@ def rig(target, reference: Rig | None = None, *, method: str = "full",
         "vertex_match_share": round(float(match_share), 3) if np.isfinite(match_share) else None,
         "no_face_reasons": missing,  # non-empty only where forced (rig() refuses such a mesh otherwise)
         "mouth_open": float(mouth_open),
+        "lip_line_shift_iod": (None if feature_info.get("line_shift_iod") is None
+                               else round(float(feature_info["line_shift_iod"]), 4)),
         "holes_filled": int(n_holes),
         "triangles_turned": int(n_turned),
         "stray_vertices": int(len(stray)),
@@ -1316,9 +1319,22 @@ def _no_face_reasons(ncc: float, n_land: int) -> list[str]:
     return out
 
 
-def _confidence(fp: np.ndarray, n_land: int, resid: float, finfo: dict, iod: float, paper: bool
-                ) -> tuple[float, dict[str, float]]:
-    """A 0..1 confidence: enough landmarks, a tight surface fit, a left/right symmetric FP layout."""
+#: The confidence's ``mouth_line`` term: 1 where the lip line found lies within
+#: MOUTH_LINE_TRUST_IOD of the registration's mouth (the lip rules move the mouth onto it), falling
+#: to 0 at MOUTH_LINE_ZERO_IOD and beyond: a registration that missed the mouth that far missed
+#: more of the face. On 690 targets (seeds 12000-12039 and, at 90 years, 20400-20419 x the bench's 6
+#: variants; 1-year-olds 20340-20359 and, in other frames, 20630-20644; 6-year-olds 20500-20519)
+#: every line found lay within 0.18 IOD (683 found one; 0.1 or more on 3) but seed20635's at 1 year,
+#: 0.27-0.32 IOD away on four variants (FP error 5.8-14.6 %, its registration pitched; confidence
+#: 0.61-0.63 without the term, no warning).
+MOUTH_LINE_TRUST_IOD = 0.15
+MOUTH_LINE_ZERO_IOD = 0.3
+
+
+def _confidence(fp: np.ndarray, n_land: int, resid: float, finfo: dict, iod: float, paper: bool,
+                line_shift: float | None = None) -> tuple[float, dict[str, float]]:
+    """A 0..1 confidence: enough landmarks, a tight surface fit, a left/right symmetric FP layout,
+    and the lip line found near the registration's mouth (``line_shift``, IOD, where one was)."""
     from rigging.rig import mirror_name
 
     mirror = np.array([fp_index(mirror_name(n)) for n in FP_NAMES])
@@ -1334,6 +1350,9 @@ def _confidence(fp: np.ndarray, n_land: int, resid: float, finfo: dict, iod: flo
     }
     if np.isfinite(resid):
         terms["surface_fit"] = float(np.clip(1.0 - resid / 0.05, 0.0, 1.0))
+    if line_shift is not None:
+        span = max(MOUTH_LINE_ZERO_IOD - MOUTH_LINE_TRUST_IOD, 1e-9)
+        terms["mouth_line"] = float(np.clip((MOUTH_LINE_ZERO_IOD - abs(line_shift)) / span, 0.0, 1.0))
     return float(min(terms.values())), terms
 
 

@@ -652,6 +652,25 @@ def test_a_refused_nose_base_gives_way_to_the_slit_past_a_fold_that_fails_its_te
     assert lip_bleed(r.rig.dense_weights(), face.weights_true) > 30
 
 
+def test_a_lip_line_far_from_the_registrations_mouth_lowers_the_confidence(reference, faces):
+    """seed20635 at 1 year, its bust: the frame search pitched it 13 degrees and the registration put
+    its mouth 0.25-0.38 IOD low (17 %), beyond what the lip line may move it; its confidence read
+    0.62, with no warning. The lip line's distance from the registration's mouth is a confidence
+    term now (rigging.pipeline.MOUTH_LINE_TRUST_IOD), and the report warns; a fixture face's line
+    lies near its registration's mouth."""
+    from rigging.pipeline import rig
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20635], ["shoulders/m"], reference=reference, units=(), age=0.0)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert abs(r.report["lip_line_shift_iod"]) > 0.25
+    assert r.report["confidence_terms"]["mouth_line"] < 0.4
+    assert any(w.startswith("low confidence") for w in r.report["warnings"])
+    r = rig(_mesh(faces[0].vertices, faces[0].faces), reference)
+    assert abs(r.report["lip_line_shift_iod"]) < 0.1
+    assert r.report["confidence_terms"]["mouth_line"] == 1.0
+
+
 def test_a_lower_lip_moved_onto_its_lip_line_stays_on_the_front_of_the_lips(reference, monkeypatch):
     """seed20087: the registration put its mouth 0.08 IOD low and 0.05 behind; the lip line moved it
     up with its depth kept, and snapped from there its lower lip's FPs lay on the mouth's inner wall,
