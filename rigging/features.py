@@ -712,9 +712,8 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
             tried.append(line[1][jm - line[0][0]] if line[0][0] <= jm <= line[0][-1] else np.nan)
     cols, rows, ends = line
     if info is not None and shift is not None:
-        # how far the lip line lies from the warped mouth's (IOD), moved onto or not, and its kind
+        # how far the lip line lies from the warped mouth's (IOD), whether the mouth moves onto it or not
         info["line_shift_iod"] = float(shift / iod)
-        info["line_is_step"] = bool(trace.get("step", True))
     if info is not None:
         xy = np.array([img.xy(r, c) for r, c in zip(rows, cols)])
         # the ends at their sub-pixel columns, on the end rows

@@ -677,6 +677,7 @@ MOUTH_GAP_COARSE_MIN_IOD = 0.15
 #: its lower lip 25 % IOD low). The bridged open mouths the rank is read for open at columns apart
 #: (seed20003: 0.40 at two, 0.34 at a third 0.14 IOD away) or wider.
 MOUTH_GAP_NOTCH_COLUMNS = 3
+MOUTH_GAP_NOTCH_TALL_IOD = 0.25
 #: ... and a column whose opening runs on to the profile's end (0.9 IOD) without the lower lip
 #: closing it counts as well when it is this tall (IOD; 0: never); where the midline's does, the
 #: rank is read on any mesh. A 1-year-old's mouth wide open (the unit at full strength) drops its
@@ -688,7 +689,6 @@ MOUTH_GAP_NOTCH_COLUMNS = 3
 #: one 22.9 -> 6.6 %, 3.9 before the 1-year-old template's own opening curve was read so too); the
 #: adults' open mouths (20200-20219 x decimated, base, face mask, re-tessellated) the same to 0.15 %.
 MOUTH_GAP_OPEN_END_IOD = 0.5
-MOUTH_GAP_NOTCH_TALL_IOD = 0.25
 #: Whether the mouth's and jaw's feature locks (rigging.features) run on an open mouth: they trace
 #: a closed mouth's lip line (off: 8 fresh faces with the unit at full strength, FP error median
 #: 1.86 -> 1.65 %, max 7.88 -> 3.10 %: the traced line put the corners 17-21 % IOD off).
