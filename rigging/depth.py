@@ -101,6 +101,12 @@ def rasterize_depth(
     return depth.reshape(h, w), tri_id.reshape(h, w)
 
 
+def faces_touching(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The rows of ``faces`` (m, 3) with at least one corner where the vertex ``mask`` is true: the
+    same as ``faces[mask[faces].any(1)]``, in 0.4 of its time at 200k triangles."""
+    return faces[mask[faces[:, 0]] | mask[faces[:, 1]] | mask[faces[:, 2]]]
+
+
 def depth_patch(vertices: np.ndarray, faces: np.ndarray, centre, half_width: float, half_height: float,
                 pixel: float) -> np.ndarray:
     """Frontal depth image (H, W) of the box ``centre`` (x, y) +- (``half_width``, ``half_height``),
@@ -115,8 +121,7 @@ def depth_patch(vertices: np.ndarray, faces: np.ndarray, centre, half_width: flo
     w = int(round(2 * half_width / pixel))
     h = int(round(2 * half_height / pixel))
     inb = (np.abs(v[:, 0] - cx) < half_width * 1.3) & (np.abs(v[:, 1] - cy) < half_height * 1.3)
-    # (the triangles with a corner inside: the same as inb[f].any(1), in 0.4 of its time at 200k)
-    depth, _ = rasterize_depth(v, f[inb[f[:, 0]] | inb[f[:, 1]] | inb[f[:, 2]]], bounds, (h, w))
+    depth, _ = rasterize_depth(v, faces_touching(inb, f), bounds, (h, w))
     return depth
 
 

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigging.depth import depth_patch, rasterize_depth
+from rigging.depth import depth_patch, faces_touching, rasterize_depth
 from rigging.rig import fp_index
 
 #: Pixel size of the mouth depth image: 0.3 mm on an adult (IOD ~ 87 mm).
@@ -701,15 +701,18 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
         refused = img.xy(row, jm)[1] - (mid[1] + offset * iod)
         if abs(refused) <= FOLD_FAR_IOD * iod:
             return fp, found
+        strength = crease_strength(img, iod)
         tried = [row]
-        while True:  # each shallow line in turn (the fold below one may be a crease, the slit a step)
-            line = weak_lip_line(img, iod, mid[:2], info=trace, not_rows=tried)
-            if line is None or len(tried) > max(FOLD_TRIES, 1):
+        for _ in range(max(FOLD_TRIES, 1)):  # each shallow line in turn (the fold may be a crease, the slit a step)
+            line = weak_lip_line(img, iod, mid[:2], info=trace, strength=strength, not_rows=tried)
+            if line is None:
                 return fp, found
             ok, shift = judged(line, False)
             if ok and shift is not None and not (FOLD_NEARER_ONLY and abs(shift) >= abs(refused)):
                 break
-            tried.append(line[1][jm - line[0][0]] if line[0][0] <= jm <= line[0][-1] else np.nan)
+            tried.append(line[1][jm - line[0][0]])  # a shallow line crosses the midline column
+        else:
+            return fp, found
     cols, rows, ends = line
     if info is not None and shift is not None:
         # how far the lip line lies from the warped mouth's (IOD), whether the mouth moves onto it or not
@@ -779,7 +782,7 @@ def vertical_profile(vertices: np.ndarray, faces: np.ndarray, x: float, top: flo
     h = int(round((top - bottom) / pix))
     v = vertices
     inb = (np.abs(v[:, 0] - x) < 0.05 * iod) & (v[:, 1] < top + 0.05 * iod) & (v[:, 1] > bottom - 0.05 * iod)
-    sel = faces[inb[faces[:, 0]] | inb[faces[:, 1]] | inb[faces[:, 2]]]  # inb[faces].any(1), faster
+    sel = faces_touching(inb, faces)
     if len(sel) == 0:
         return None
     depth, _ = rasterize_depth(v, sel, ((x - hw, x + hw), (bottom, top)), (h, 5))
@@ -1076,7 +1079,7 @@ def front_depth(vertices: np.ndarray, faces: np.ndarray, xy: np.ndarray, reach: 
     lo, hi = xy.min(0) - reach, xy.max(0) + reach
     x, y = v[:, 0], v[:, 1]
     inb = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
-    tri = v[f[inb[f[:, 0]] | inb[f[:, 1]] | inb[f[:, 2]]]]  # (m, 3, 3)
+    tri = v[faces_touching(inb, f)]  # (m, 3, 3)
     tx, ty = tri[:, :, 0], tri[:, :, 1]
     x0, x1, y0, y1 = tx.min(1), tx.max(1), ty.min(1), ty.max(1)
     for i, p in enumerate(xy):

@@ -28,7 +28,7 @@ import numpy as np
 from rigging import dense as dense_mod
 from rigging import refcache
 from rigging import weights as wmod
-from rigging.depth import DepthFn, render_depth
+from rigging.depth import DepthFn, faces_touching, render_depth
 from rigging.descriptors import DEFAULT_SEQUENCE, DescriptorStep
 from rigging.errors import EasyrigError
 from rigging.eyes import find_eye_rims, rim_anchors
@@ -716,7 +716,7 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
     v = vertices
     near = ((np.abs(v[:, 0] - x0) < (MOUTH_GAP_SIDE_IOD + 0.06) * iod) & (v[:, 1] < top + 0.06 * iod)
             & (v[:, 1] > top - 0.96 * iod))
-    faces = faces[near[faces[:, 0]] | near[faces[:, 1]] | near[faces[:, 2]]]
+    faces = faces_touching(near, faces)
 
     def column(dx: float) -> tuple[float, bool]:
         """(the opening's height at x0 + dx IOD, whether surface closes it below)"""
@@ -755,8 +755,9 @@ def mouth_gap(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray, iod: floa
         # MOUTH_GAP_RANK-th tallest opening that the lower lip closes below (or that runs on out of
         # its reach, MOUTH_GAP_OPEN_END_IOD).
         n = MOUTH_GAP_COLUMNS
-        across = [cols[0] if i == 0 else cols[1] if 2 * i == n - 1 else cols[2] if i == n - 1
-                  else column(-MOUTH_GAP_SIDE_IOD + 2 * MOUTH_GAP_SIDE_IOD * i / (n - 1)) for i in range(n)]
+        read = {0: cols[0], (n - 1) // 2: cols[1], n - 1: cols[2]}  # the three, read already (n odd)
+        across = [read[i] if i in read else column(-MOUTH_GAP_SIDE_IOD + 2 * MOUTH_GAP_SIDE_IOD * i / (n - 1))
+                  for i in range(n)]
         reads = np.array([g if c or (MOUTH_GAP_OPEN_END_IOD and g >= MOUTH_GAP_OPEN_END_IOD) else 0.0
                           for g, c in across])
         rank = float(np.sort(reads)[-MOUTH_GAP_RANK])
