@@ -147,6 +147,17 @@ FOLD_NEARER_ONLY = True
 #: midline FPs 5 % IOD high -> 3 % low, its corners, at the step's ends, 1 -> 10 % low). No other
 #: change on 432 targets of 1- and 6-year-olds (seeds 12000-12019, 20340-20359, 20500-20531).
 FOLD_TRIES = 3
+#: ... the lines at full depth that lost to the one refused tried first, then the shallow ones: a
+#: crease beats a step crossing the midline, and the crease may be the nose's base (seed20831 at 1
+#: year: its upper lip overhangs the lower by 0.11 IOD, the slit a step 0.5 IOD wide at the warped
+#: mouth; the nose's base refused, the shallow line 0.18 IOD above the mouth was taken and the
+#: lower face followed it: 10.55 -> 2.17 % on its base and bust, lip bleed 189 -> 12 and 190 -> 4).
+#: Fresh 1-year-olds (20820-20839 x the bench's 6 variants): 7 changed, all better, max 10.55 ->
+#: 6.59 %, lip bleed 1432 -> 1069; the bench's 1-year-olds (12000-12019 x 6) 9 changed, 6 better
+#: by more than 0.02 %, none worse; 20340-20359 x 6, 5 changed, 4 better, none worse; 20540-20559
+#: x 6, 9 changed, 4 better, 1 worse (seed20556's decimated face, 3.88 -> 3.96 %); 6-year-olds
+#: (20500-20519 x 6) and the bench's 240 adult targets the same FPs.
+FOLD_FULL_FIRST = True
 #: The corner's depth: the deepest surface within this many pixels (about 1 mm) of the crease's
 #: end (the true corner lies in the commissure, behind the surface seen from the front) ...
 CORNER_WINDOW_PX = 3
@@ -336,6 +347,19 @@ def weak_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dict
     if info is not None:
         info["weak"] = True
     return _pick_crease(weak, info)
+
+
+def other_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, strength: np.ndarray,
+                   not_rows: list, info: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The line at full depth (:data:`CREASE_DEPTH_IOD`) crossing the midline, as
+    :func:`trace_lip_line` picks among them (a crease before a step), none within
+    :data:`FOLD_CLEARANCE_PX` of ``not_rows`` at the midline column (:data:`FOLD_FULL_FIRST`)."""
+    jm = int(round(img.col(mid_xy[0])))
+    if not 0 <= jm < strength.shape[1]:
+        return None
+    lines = [c for c in _column_creases(img, strength, iod, mid_xy, jm)
+             if _not_a_drop(c) and not any(abs(c[4] - r) <= FOLD_CLEARANCE_PX for r in not_rows)]
+    return _pick_crease(lines, info) if lines else None
 
 
 def _not_a_drop(c: tuple) -> bool:
@@ -703,14 +727,20 @@ def lock_mouth_features(vertices: np.ndarray, faces: np.ndarray, fp: np.ndarray,
             return fp, found
         strength = crease_strength(img, iod)
         tried = [row]
-        for _ in range(max(FOLD_TRIES, 1)):  # each shallow line in turn (the fold may be a crease, the slit a step)
-            line = weak_lip_line(img, iod, mid[:2], info=trace, strength=strength, not_rows=tried)
+        full = FOLD_FULL_FIRST
+        for _ in range(max(FOLD_TRIES, 1)):  # each line in turn (the fold may be a crease, the slit a step)
+            line = None
+            if full:  # the other lines at full depth first, then the shallow ones
+                line = other_lip_line(img, iod, mid[:2], strength=strength, not_rows=tried, info=trace)
+                full = line is not None
+            if line is None:
+                line = weak_lip_line(img, iod, mid[:2], info=trace, strength=strength, not_rows=tried)
             if line is None:
                 return fp, found
             ok, shift = judged(line, False)
             if ok and shift is not None and not (FOLD_NEARER_ONLY and abs(shift) >= abs(refused)):
                 break
-            tried.append(line[1][jm - line[0][0]])  # a shallow line crosses the midline column
+            tried.append(line[1][jm - line[0][0]])  # the line crosses the midline column
         else:
             return fp, found
     cols, rows, ends = line

@@ -611,6 +611,34 @@ def test_a_shallow_lip_line_stands_in_for_a_refused_fold(reference, monkeypatch)
     assert bleed > 50
 
 
+def test_a_refused_nose_base_gives_way_to_the_slits_step_before_a_shallow_line(reference, monkeypatch):
+    """seed20831 at 1 year: its upper lip overhangs the lower by 0.11 IOD, so the slit is a step in
+    the front view, 0.5 IOD wide at the warped mouth. The nose's base, a crease, beat it, and was
+    refused as too short; the shallow line tried next lay 0.18 IOD above the mouth, and the whole
+    lower face followed it: 10.6 %, its chin 21 % IOD high. The lines at full depth that lost to the
+    refused one are tried first now (rigging.features.FOLD_FULL_FIRST)."""
+    import rigging.features as F
+    from rigging.pipeline import rig
+    from rigging.rig import fp_index
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20831], ["base/m"], reference=reference, units=(), age=0.0)))
+    mouth = [fp_index(n) for n in F.MOUTH_FPS]
+
+    def errors():
+        r = rig(_mesh(face.vertices, face.faces), reference)
+        e = np.linalg.norm(r.rig.fp_positions - face.fp_true, axis=1) / face.iod_true
+        return e.mean(), e[mouth].max()
+
+    mean, worst = errors()
+    assert mean < 0.035
+    assert worst < 0.2  # its lower lip's midline FP 14 % IOD deep, behind the overhang (as on its face crop)
+    monkeypatch.setattr(F, "FOLD_FULL_FIRST", False)
+    mean, worst = errors()
+    assert mean > 0.07
+    assert worst > 0.3
+
+
 def test_a_refused_line_at_the_warped_mouth_gives_way_to_no_shallow_one(reference, monkeypatch):
     """seed20520 at 1 year: its lip line, right where the registration put the mouth, is refused as
     too short for the mouth (rigging.features.LINE_MIN_SHARE); the shallow line 0.13 IOD below it
