@@ -644,7 +644,8 @@ def test_a_refused_line_at_the_warped_mouth_gives_way_to_no_shallow_one(referenc
     too short for the mouth (rigging.features.LINE_MIN_SHARE); the shallow line 0.13 IOD below it
     is the fold under its lower lip, and taking it moved the mouth down (4.6 %, lip bleed 73).
     Only a line refused far from the warped mouth gives way, to a line nearer it (FOLD_FAR_IOD,
-    FOLD_NEARER_ONLY)."""
+    FOLD_NEARER_ONLY). (With the lines at full depth tried first, FOLD_FULL_FIRST, the line taken
+    without those guards is its lip line: the shallow lines alone show what they guard against.)"""
     import rigging.features as F
     from bench.rig_bench import lip_bleed
     from rigging.pipeline import rig
@@ -656,6 +657,7 @@ def test_a_refused_line_at_the_warped_mouth_gives_way_to_no_shallow_one(referenc
     assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
     monkeypatch.setattr(F, "FOLD_FAR_IOD", 0.0)
     monkeypatch.setattr(F, "FOLD_NEARER_ONLY", False)
+    monkeypatch.setattr(F, "FOLD_FULL_FIRST", False)
     r = rig(_mesh(face.vertices, face.faces), reference)
     assert _err(r.rig.fp_positions, face.fp_true) > 0.035
     assert lip_bleed(r.rig.dense_weights(), face.weights_true) > 30
@@ -665,13 +667,18 @@ def test_a_refused_nose_base_gives_way_to_the_slit_past_a_fold_that_fails_its_te
     """seed20524 at 1 year, its face cropped: the line found is its nose's base, refused; the first
     shallow line across the midline is the fold under its lower lip, a crease, refused too, and
     with no lip line its lower lip's geodesics took 51 upper-lip vertices. The shallow lines are
-    tried in turn (rigging.features.FOLD_TRIES): the next one, its slit, a step, passes."""
+    tried in turn (rigging.features.FOLD_TRIES): the next one, its slit, a step, passes. (Now the
+    lines at full depth are tried first, FOLD_FULL_FIRST, and its slit is the first of them.)"""
     import rigging.features as F
     from bench.rig_bench import lip_bleed
     from rigging.pipeline import rig
     from tools.evalfaces import eval_set
 
     face = next(iter(eval_set([20524], ["face_crop/mm_moved"], reference=reference, units=(), age=0.0)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
+    assert _err(r.rig.fp_positions, face.fp_true) < 0.05
+    monkeypatch.setattr(F, "FOLD_FULL_FIRST", False)
     r = rig(_mesh(face.vertices, face.faces), reference)
     assert lip_bleed(r.rig.dense_weights(), face.weights_true) == 0
     assert _err(r.rig.fp_positions, face.fp_true) < 0.05
