@@ -1327,9 +1327,18 @@ def _no_face_reasons(ncc: float, n_land: int) -> list[str]:
 #: variants; 1-year-olds 20340-20359 and, in other frames, 20630-20644; 6-year-olds 20500-20519)
 #: every line found lay within 0.18 IOD (683 found one; 0.1 or more on 3) but seed20635's at 1 year,
 #: 0.27-0.32 IOD away on four variants (FP error 5.8-14.6 %, its registration pitched; confidence
-#: 0.61-0.63 without the term, no warning).
-MOUTH_LINE_TRUST_IOD = 0.15
-MOUTH_LINE_ZERO_IOD = 0.3
+#: 0.61-0.63 without the term, no warning). 0.15 and 0.3 -> 0.1 and 0.2 (under LOW_CONFIDENCE from
+#: 0.15 IOD): on fresh 1-year-olds (seeds 20820-20859 x the bench's 6 variants, and seed20870) and
+#: last session's (20520-20531), the lines found 0.1 IOD or more
+#: from the registration's mouth were the fold under the lower lip (seed20842, 0.10, FP error
+#: 3.5-3.7 %), a V-shaped upper lip's edges (seed20822, 0.10, 6.5 %), the upper lip's border
+#: (seed20870, 0.16, 5.2-5.7 % on its six variants: confidence 0.91 and no warning before, 0.37-0.38
+#: now) and two lip lines (seed20853's re-tessellated face, 0.13, 2.4 %, confidence 0.74 -> 0.70;
+#: seed20527's subdivided and holed faces, 0.11-0.16, 4.0-4.9 %); the right ones below 0.1 reach
+#: 0.09 (seed20342, its registration's mouth 0.10 IOD high). The bench's 240 adult targets lie
+#: within 0.087 IOD: none reads lower.
+MOUTH_LINE_TRUST_IOD = 0.1
+MOUTH_LINE_ZERO_IOD = 0.2
 
 
 def _confidence(fp: np.ndarray, n_land: int, resid: float, finfo: dict, iod: float, paper: bool,

@@ -706,6 +706,20 @@ def test_a_lip_line_far_from_the_registrations_mouth_lowers_the_confidence(refer
     assert r.report["confidence_terms"]["mouth_line"] == 1.0
 
 
+def test_a_lip_line_on_the_upper_lips_border_warns(reference):
+    """seed20870 at 1 year: no crease marks its closed slit, and the line found is the upper lip's
+    border, 0.16 IOD above the registration's mouth, which was right: the mouth moved onto it, 5.4 %,
+    with confidence 0.91 and no warning. The term falls from 0.1 IOD now (MOUTH_LINE_TRUST_IOD)."""
+    from rigging.pipeline import rig
+    from tools.evalfaces import eval_set
+
+    face = next(iter(eval_set([20870], ["base/m"], reference=reference, units=(), age=0.0)))
+    r = rig(_mesh(face.vertices, face.faces), reference)
+    assert 0.14 < r.report["lip_line_shift_iod"] < 0.19
+    assert r.report["confidence_terms"]["mouth_line"] < 0.5
+    assert any(w.startswith("low confidence") for w in r.report["warnings"])
+
+
 def test_a_lower_lip_moved_onto_its_lip_line_stays_on_the_front_of_the_lips(reference, monkeypatch):
     """seed20087: the registration put its mouth 0.08 IOD low and 0.05 behind; the lip line moved it
     up with its depth kept, and snapped from there its lower lip's FPs lay on the mouth's inner wall,
