@@ -336,12 +336,8 @@ def weak_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, info: dict
     :data:`CONFIDENT_WIDTH_IOD` wide, as :func:`trace_lip_line` returns it; with ``not_rows``, none
     crossing the midline column within :data:`FOLD_CLEARANCE_PX` of those rows."""
     s = crease_strength(img, iod) if strength is None else strength
-    jm = int(round(img.col(mid_xy[0])))
-    if not 0 <= jm < s.shape[1]:
-        return None
-    weak = [c for c in _column_creases(img, s / WEAK_LINE_SHARE, iod, mid_xy, jm)
-            if _not_a_drop(c) and c[0] * PIXEL_IOD >= CONFIDENT_WIDTH_IOD
-            and not any(abs(c[4] - r) <= FOLD_CLEARANCE_PX for r in (not_rows or ()))]
+    weak = [c for c in _midline_lines(img, s / WEAK_LINE_SHARE, iod, mid_xy, not_rows or ())
+            if c[0] * PIXEL_IOD >= CONFIDENT_WIDTH_IOD]
     if not weak:
         return None
     if info is not None:
@@ -354,12 +350,19 @@ def other_lip_line(img: MouthImage, iod: float, mid_xy: np.ndarray, *, strength:
     """The line at full depth (:data:`CREASE_DEPTH_IOD`) crossing the midline, as
     :func:`trace_lip_line` picks among them (a crease before a step), none within
     :data:`FOLD_CLEARANCE_PX` of ``not_rows`` at the midline column (:data:`FOLD_FULL_FIRST`)."""
-    jm = int(round(img.col(mid_xy[0])))
-    if not 0 <= jm < strength.shape[1]:
-        return None
-    lines = [c for c in _column_creases(img, strength, iod, mid_xy, jm)
-             if _not_a_drop(c) and not any(abs(c[4] - r) <= FOLD_CLEARANCE_PX for r in not_rows)]
+    lines = _midline_lines(img, strength, iod, mid_xy, not_rows)
     return _pick_crease(lines, info) if lines else None
+
+
+def _midline_lines(img: MouthImage, s: np.ndarray, iod: float, mid_xy: np.ndarray, not_rows) -> list:
+    """The candidates of :func:`_column_creases` at the midline column of strength ``s``, drops
+    left out (:func:`_not_a_drop`), and any crossing the midline within :data:`FOLD_CLEARANCE_PX`
+    of ``not_rows``; empty where the midline is outside the image."""
+    jm = int(round(img.col(mid_xy[0])))
+    if not 0 <= jm < s.shape[1]:
+        return []
+    return [c for c in _column_creases(img, s, iod, mid_xy, jm)
+            if _not_a_drop(c) and not any(abs(c[4] - r) <= FOLD_CLEARANCE_PX for r in not_rows)]
 
 
 def _not_a_drop(c: tuple) -> bool:
